@@ -1,0 +1,257 @@
+"""The plugin contracts: the only module a fodmp plugin imports from ``fodmp_cli``.
+
+Two kinds of plugin exist, each found through an entry-point group:
+
+* ``fodmp.decoders`` -> a :class:`Decoder` subclass. A decoder turns a flat parameter vector into a
+  time-dependent trajectory (positions and velocities on a fixed time grid) that starts from a given
+  position ``y0`` and velocity ``dy0``.
+* ``fodmp.envs`` -> an :class:`EnvPlugin` subclass. An env plugin makes a gymnasium env, describes its
+  observation and action semantics in an :class:`EnvSpec`, maps a decoded plan to env actions, and
+  provides a scripted :class:`Expert` for data collection.
+
+Each plugin class carries a pydantic model ``Config`` with its own fields; the recipe's ``decoder:`` or
+``env:`` section (minus ``name``) is validated against it, so typos in plugin fields are caught with
+the same messages as core fields.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict
+
+__all__ = [
+    "ActionMapping",
+    "Decoder",
+    "EnvPlugin",
+    "EnvSpec",
+    "Expert",
+    "PluginConfig",
+    "StepRecord",
+    "TimeGrid",
+]
+
+
+class PluginConfig(BaseModel):
+    """Base for plugin config models: unknown keys are errors, values are validated strictly enough."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+# --------------------------------------------------------------------------------------------------
+# Decoders
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TimeGrid:
+    """The times at which a plan is decoded, relative to the moment it starts (t0 = 0).
+
+    A plan predicts ``steps`` control steps of length ``dt`` seconds: its times are
+    ``dt, 2 dt, ..., steps * dt`` (the state at t0 = 0 is the given boundary condition ``y0, dy0``).
+    """
+
+    dt: float
+    steps: int
+
+    def __post_init__(self) -> None:
+        if self.dt <= 0 or self.steps < 1:
+            raise ValueError(f"TimeGrid needs dt > 0 and steps >= 1, got dt={self.dt}, steps={self.steps}")
+
+    @property
+    def duration(self) -> float:
+        return self.dt * self.steps
+
+    def times(self, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> torch.Tensor:
+        return self.dt * torch.arange(1, self.steps + 1, dtype=dtype, device=device)
+
+
+class Decoder(ABC, torch.nn.Module):
+    """A trajectory decoder: ``params[B, P] (+ y0, dy0) -> pos[B, T, D], vel[B, T, D]``.
+
+    Subclasses precompute their bases once in ``__init__`` as registered buffers (so ``.to(device,
+    dtype)`` moves them), and implement :meth:`decode` batched and differentiable, and :meth:`fit` as the
+    least-squares inverse of :meth:`decode` for the given boundary conditions.
+    """
+
+    #: pydantic model of the decoder's own recipe fields (the ``decoder:`` section minus ``name``)
+    Config: ClassVar[type[PluginConfig]] = PluginConfig
+    #: whether decode() honours y0/dy0 exactly (pos(t0)=y0, vel(t0)=dy0). The chunk decoder does not.
+    has_boundary_conditions: ClassVar[bool] = True
+
+    def __init__(self, config: PluginConfig, grid: TimeGrid, dof: int) -> None:
+        super().__init__()
+        if dof < 1:
+            raise ValueError(f"a decoder needs dof >= 1, got {dof}")
+        self.config = config
+        self.grid = grid
+        self.dof = dof
+
+    @classmethod
+    @abstractmethod
+    def params_per_dof(cls, config: PluginConfig, grid: TimeGrid) -> int:
+        """Number of parameters for one degree of freedom."""
+
+    @property
+    def num_params(self) -> int:
+        """Length P of the flat parameter vector for this decoder's dof."""
+        return self.dof * self.params_per_dof(self.config, self.grid)
+
+    @abstractmethod
+    def decode(
+        self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Decode ``params[B, P]`` with initial state ``y0[B, D]``, ``dy0[B, D]`` (velocity per second).
+
+        Returns positions and velocities ``[B, T, D]`` at ``grid.times()``.
+        """
+
+    @abstractmethod
+    def fit(self, pos: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> torch.Tensor:
+        """Least-squares parameters ``[B, P]`` whose decoded positions best match ``pos[B, T, D]``."""
+
+    def check_inputs(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> None:
+        """Raise a ValueError naming the wrong shape; decoders call this at the top of decode()."""
+        if params.ndim != 2 or params.shape[1] != self.num_params:
+            raise ValueError(f"params must be [B, {self.num_params}], got {list(params.shape)}")
+        expected = [params.shape[0], self.dof]
+        for label, tensor in (("y0", y0), ("dy0", dy0)):
+            if list(tensor.shape) != expected:
+                raise ValueError(f"{label} must be {expected}, got {list(tensor.shape)}")
+
+
+# --------------------------------------------------------------------------------------------------
+# Environments
+# --------------------------------------------------------------------------------------------------
+
+#: per-step arrays an env records (``data/<key>`` in a dataset), e.g. {"state": ..., "keypoint": ...}
+StepRecord = Mapping[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class ActionMapping:
+    """How a decoded trajectory becomes env actions, declared by the env plugin.
+
+    ``trajectory`` names what the decoder models, one dataset key of ``trajectory_dim`` columns:
+    Push-T models its absolute target positions (the action itself); MetaWorld models the commanded
+    end-effector position plus gripper; a velocity-controlled task models Cartesian positions whose
+    decoded *velocities* are sent. ``command`` says which decoded quantity drives the env
+    (``position`` or ``velocity``), for documentation and metadata; the conversion itself lives in
+    :meth:`EnvPlugin.action_from_plan`.
+
+    ``initial_state`` says where the decoder's boundary conditions ``y0, dy0`` come from at plan time:
+    ``commanded`` (the previously commanded trajectory point, as MPD does) or ``measured`` (read from
+    the observation through :meth:`EnvPlugin.measured_trajectory_state`).
+    """
+
+    trajectory: str
+    trajectory_dim: int
+    command: Literal["position", "velocity"] = "position"
+    initial_state: Literal["commanded", "measured"] = "commanded"
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What core needs to know about an env, without importing it."""
+
+    #: gymnasium id under which the plugin registers the env, e.g. ``fodmp/PushT-v0``
+    gym_id: str
+    #: seconds per env step (control period)
+    control_dt: float
+    #: default episode length in env steps
+    max_episode_steps: int
+    #: per-step record keys and their shapes (without the time axis), e.g. {"state": (5,)}
+    record_shapes: dict[str, tuple[int, ...]]
+    #: record key the policy observes (a window of ``horizon.obs`` steps of it)
+    obs_key: str
+    #: env action dimension
+    action_dim: int
+    action_mapping: ActionMapping
+    #: name of the score reported beside success (e.g. "max_coverage" for Push-T)
+    score_name: str = "success"
+    #: free-form facts stored with datasets and evals (package versions, task names ...)
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+class Expert(ABC):
+    """A scripted demonstrator used by ``fodmp collect``.
+
+    The expert may look inside the env (``env.unwrapped``) and plan on copies of the simulator, but it
+    acts only through the returned action.
+    """
+
+    def reset(self, env: Any, seed: int) -> None:  # noqa: B027 - optional hook, default is stateless
+        """Called after every ``env.reset``; ``seed`` is the episode seed."""
+
+    @abstractmethod
+    def act(self, obs: Any, info: Mapping[str, Any], env: Any) -> np.ndarray:
+        """Return the next env action."""
+
+
+class EnvPlugin(ABC):
+    """An environment family (Push-T, MetaWorld, ...) with its experts and action semantics."""
+
+    #: pydantic model of the env's own recipe fields (the ``env:`` section minus ``name``)
+    Config: ClassVar[type[PluginConfig]] = PluginConfig
+
+    def __init__(self, config: PluginConfig) -> None:
+        self.config = config
+
+    @abstractmethod
+    def spec(self) -> EnvSpec:
+        """Describe observation/action semantics for this config."""
+
+    @abstractmethod
+    def make_env(self, render_mode: str | None = None, **kwargs: Any) -> Any:
+        """A gymnasium env for this config. Episodes are seeded through ``env.reset(seed=...)``."""
+
+    @abstractmethod
+    def make_expert(self) -> Expert:
+        """The scripted expert used by ``fodmp collect``."""
+
+    @abstractmethod
+    def record(self, obs: Any, info: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """Per-step arrays to store for the observation ``obs`` (keys of ``spec().record_shapes``)."""
+
+    @abstractmethod
+    def trajectory_target(self, record: StepRecord, action: np.ndarray) -> np.ndarray:
+        """The decoder-space point commanded by ``action`` taken at the step of ``record``.
+
+        For Push-T this is the action itself; for MetaWorld the hand position the delta aims at, plus
+        the gripper command. Collected datasets store it under ``spec().action_mapping.trajectory``.
+        """
+
+    @abstractmethod
+    def action_from_plan(self, pos: np.ndarray, vel: np.ndarray, record: StepRecord) -> np.ndarray:
+        """The env action executing the plan point ``pos[D], vel[D]`` from the current ``record``."""
+
+    @abstractmethod
+    def measured_trajectory_state(self, record: StepRecord) -> tuple[np.ndarray, np.ndarray]:
+        """``(y0, dy0)`` in decoder space as measured from the current step (used at episode start,
+        and for every plan when ``action_mapping.initial_state == "measured"``)."""
+
+    def suite(self) -> list[tuple[str, PluginConfig]]:
+        """For a config naming a suite of tasks: ``(label, per-task config)`` pairs, else ``[]``.
+
+        ``fodmp collect`` collects each member into its own store (``{task}`` in ``data.path`` is
+        replaced by the label). A plugin whose configs are always single tasks keeps this default.
+        """
+        return []
+
+    def is_success(self, info: Mapping[str, Any]) -> bool:
+        return bool(info.get("is_success", False))
+
+    def score(self, info: Mapping[str, Any]) -> float:
+        """Per-step score; an episode's score is the max over its steps (Diffusion Policy's convention)."""
+        return float(self.is_success(info))
+
+    def render_episode(
+        self, episode: Mapping[str, np.ndarray], seed: int, size: int = 256
+    ) -> Iterator[np.ndarray]:
+        """Frames (``[H, W, 3] uint8``) replaying a recorded episode, for ``fodmp dataset render``."""
+        raise NotImplementedError(f"{type(self).__name__} cannot render recorded episodes")

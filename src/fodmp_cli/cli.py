@@ -1,0 +1,129 @@
+"""The ``fodmp`` command line: parse, load the recipe, call a stage function, print the result.
+
+stdout carries data (one JSON document with ``--json``); stderr carries logs and progress.
+Exit codes: 0 success, 1 failure at run time, 2 bad input (usage, recipe, file).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+import yaml
+
+from fodmp_cli import __version__, registry
+from fodmp_cli.commands import register_all
+from fodmp_cli.errors import StageError, UserError
+from fodmp_cli.recipe import load_recipe
+
+app = typer.Typer(
+    name="fodmp",
+    help="FODMP: fast one-step diffusion of movement primitives. Pipeline stages configured by YAML recipes.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+JsonFlag = Annotated[bool, typer.Option("--json", help="print one JSON document on stdout")]
+SetFlag = Annotated[
+    list[str] | None,
+    typer.Option("--set", metavar="KEY.PATH=VALUE", help="override a recipe value (repeatable)"),
+]
+RecipeArg = Annotated[Path, typer.Argument(help="YAML recipe file", show_default=False)]
+
+
+def emit(data: Any, as_json: bool, text: str | None = None) -> None:
+    """Print a result: JSON on request, else ``text`` (or YAML of the data)."""
+    if as_json:
+        sys.stdout.write(json.dumps(data, indent=2, sort_keys=False) + "\n")
+    else:
+        sys.stdout.write(text if text is not None else yaml.safe_dump(data, sort_keys=False))
+        if text is not None and not text.endswith("\n"):
+            sys.stdout.write("\n")
+    sys.stdout.flush()
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"fodmp {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version_callback, is_eager=True, help="print the version")
+    ] = False,
+) -> None:
+    """fodmp command line."""
+
+
+@app.command("plugins")
+def plugins_command(as_json: JsonFlag = False) -> None:
+    """List every decoder and env plugin with the module and distribution that provides it."""
+    infos = [*registry.available("decoder"), *registry.available("env")]
+    if as_json:
+        emit(
+            {
+                "decoders": [i.as_dict() for i in infos if i.kind == "decoder"],
+                "envs": [i.as_dict() for i in infos if i.kind == "env"],
+            },
+            True,
+        )
+        return
+    lines = []
+    for kind in ("decoder", "env"):
+        lines.append(f"{kind}s:")
+        rows = [i for i in infos if i.kind == kind]
+        lines.extend(f"  {i.name:<12} {i.target:<40} ({i.distribution} {i.version})" for i in rows)
+        if not rows:
+            lines.append("  (none installed)")
+    emit(None, False, "\n".join(lines))
+
+
+@app.command("validate")
+def validate_command(recipe: RecipeArg, overrides: SetFlag = None, as_json: JsonFlag = False) -> None:
+    """Load a recipe, apply --set overrides and print the fully resolved recipe."""
+    resolved = load_recipe(recipe, overrides or []).resolved()
+    emit(resolved, as_json)
+
+
+register_all(app)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point: run the typer app, turning known errors into messages and exit codes."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except UserError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 2
+    except registry.PluginError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 2
+    except StageError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 1
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        return 130
+    except Exception as exc:  # click's usage errors and typer.Exit arrive here in standalone_mode=False
+        import click
+
+        if isinstance(exc, click.exceptions.Exit):
+            return exc.exit_code
+        if isinstance(exc, click.ClickException):
+            exc.show()
+            return 2 if isinstance(exc, click.UsageError) else exc.exit_code
+        if isinstance(exc, click.exceptions.Abort):
+            typer.echo("aborted", err=True)
+            return 1
+        raise
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

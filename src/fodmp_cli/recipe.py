@@ -1,0 +1,379 @@
+"""Recipes: one typed tree of every setting, loaded from YAML, with readable validation errors.
+
+A recipe file may ``extends: other.yaml`` (resolved relative to the file, deep-merged, the extending file
+winning), and the CLI applies dotted overrides (``--set teacher.steps=200``) on top. Plugin sections
+(``env:`` and ``decoder:``) are validated by the plugin's own pydantic ``Config`` model, found by the
+section's ``name`` through the entry-point registry.
+
+Every path string may contain ``{name}``, replaced by the recipe's name.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
+
+from fodmp_cli import registry
+from fodmp_cli.api import PluginConfig
+from fodmp_cli.errors import UserError
+
+
+class RecipeError(UserError):
+    """A recipe cannot be loaded; ``str()`` is a complete, user-facing message (one problem per line)."""
+
+    def __init__(self, source: str, problems: Sequence[str]) -> None:
+        self.source = source
+        self.problems = list(problems)
+        super().__init__("\n".join(f"{source}: {p}" for p in self.problems))
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+# ------------------------------------------------------------------------------------------------
+# Sections
+# ------------------------------------------------------------------------------------------------
+
+
+class PluginSection(BaseModel):
+    """``env:`` / ``decoder:``: ``name`` picks the plugin; the other keys belong to its Config."""
+
+    model_config = ConfigDict(extra="allow")
+    name: str
+
+
+class DataSection(Section):
+    path: str = Field("runs/{name}/data.zarr", description="zarr store written by collect, read by training")
+    episodes: int = Field(100, ge=1, description="successful episodes to collect")
+    workers: int = Field(1, ge=1, description="collect processes")
+    keep_failures: bool = Field(False, description="also store episodes where the expert failed")
+    val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="episodes held out for validation loss")
+
+
+class HorizonSection(Section):
+    obs: int = Field(2, ge=1, description="observation steps the policy reads (T_obs)")
+    pred: int = Field(16, ge=1, description="steps a plan predicts (T_pred)")
+    act: int = Field(8, ge=1, description="steps of a plan executed before replanning (T_act)")
+
+    @model_validator(mode="after")
+    def _act_within_pred(self) -> HorizonSection:
+        if self.act > self.pred:
+            raise ValueError(f"act ({self.act}) must not exceed pred ({self.pred})")
+        return self
+
+
+class NetworkSection(Section):
+    kind: Literal["mlp", "transformer"] = Field("mlp", description="mlp is the CPU default")
+    width: int = Field(512, ge=8, description="hidden width (mlp) or model dimension (transformer)")
+    depth: int = Field(3, ge=1, description="residual blocks (mlp) or decoder layers (transformer)")
+    heads: int = Field(4, ge=1, description="attention heads (transformer)")
+    ff_mult: int = Field(4, ge=1, description="feed-forward width / model width (transformer)")
+    dropout: float = Field(0.0, ge=0.0, lt=1.0)
+    sigma_embedding: int = Field(64, ge=4, description="sinusoidal noise-level embedding size")
+
+
+class OptimSection(Section):
+    lr: float = Field(1e-3, gt=0)
+    betas: tuple[float, float] = (0.95, 0.999)
+    weight_decay: float = Field(1e-3, ge=0)
+    warmup_steps: int = Field(200, ge=0)
+    grad_clip: float = Field(1.0, gt=0)
+
+
+class TeacherSection(Section):
+    run_dir: str = "runs/{name}/teacher"
+    steps: int = Field(4000, ge=1, description="optimizer steps")
+    batch_size: int = Field(256, ge=1)
+    optim: OptimSection = OptimSection()
+    ema_decay: float = Field(0.995, ge=0.0, lt=1.0)
+    checkpoint_every: int = Field(500, ge=1)
+    network: NetworkSection = NetworkSection()
+    sigma_data: float = Field(0.5, gt=0)
+    train_sigma_mean: float = Field(-1.2, description="log-normal training noise: mean of log sigma")
+    train_sigma_std: float = Field(1.2, gt=0, description="log-normal training noise: std of log sigma")
+    sigma_min: float = Field(0.05, gt=0, description="smallest sampler noise level")
+    sigma_max: float = Field(5.0, gt=0, description="largest sampler noise level")
+    sampler: Literal["euler", "heun"] = "euler"
+    sampler_steps: int = Field(10, ge=1)
+
+    @model_validator(mode="after")
+    def _sigma_order(self) -> TeacherSection:
+        if self.sigma_min >= self.sigma_max:
+            raise ValueError(f"sigma_min ({self.sigma_min}) must be below sigma_max ({self.sigma_max})")
+        return self
+
+
+class DistillSection(Section):
+    run_dir: str = "runs/{name}/student"
+    variant: Literal["trajectory", "paper"] = Field(
+        "trajectory", description="trajectory: student reads the noisy trajectory; paper: Algorithm 1 as written"
+    )
+    steps: int = Field(8000, ge=1)
+    batch_size: int = Field(256, ge=1)
+    optim: OptimSection = OptimSection(lr=3e-4)
+    ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the student used for evaluation")
+    target_ema: float = Field(0.95, ge=0.0, lt=1.0, description="mu of the target network phi^-")
+    checkpoint_every: int = Field(500, ge=1)
+    grid_size: int = Field(10, ge=2, description="N of the Karras grid")
+    skip: int = Field(1, ge=1, description="k: grid steps the teacher's ODE step spans")
+    sigma_min: float = Field(0.05, gt=0)
+    sigma_max: float = Field(5.0, gt=0)
+    rho: float = Field(7.0, gt=0)
+    teacher_solver: Literal["euler", "heun"] = "heun"
+    distance: Literal["l2", "pseudo_huber"] = "pseudo_huber"
+    weighting: Literal["uniform", "snr"] = "uniform"
+    inference_steps: int = Field(1, ge=1, le=3)
+
+    @model_validator(mode="after")
+    def _grid(self) -> DistillSection:
+        if self.sigma_min >= self.sigma_max:
+            raise ValueError(f"sigma_min ({self.sigma_min}) must be below sigma_max ({self.sigma_max})")
+        if self.skip >= self.grid_size:
+            raise ValueError(f"skip ({self.skip}) must be smaller than grid_size ({self.grid_size})")
+        return self
+
+
+class EvalSection(Section):
+    episodes: int = Field(50, ge=1)
+    seed: int = Field(1_000_000, ge=0, description="first eval episode seed; disjoint from collect seeds")
+    workers: int = Field(1, ge=1)
+    max_steps: int | None = Field(None, ge=1, description="episode length; env default when unset")
+
+
+class TlsSection(Section):
+    enabled: bool = False
+    root_ca: str | None = None
+    certificate: str | None = None
+    private_key: str | None = None
+    mutual: bool = False
+
+
+class ServeSection(Section):
+    key: str = "fodmp/policy"
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    connect: list[str] = Field(default_factory=list)
+    tls: TlsSection = TlsSection()
+
+
+class Recipe(Section):
+    name: str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    seed: int = Field(0, ge=0)
+    env: PluginSection
+    decoder: PluginSection = PluginSection(name="prodmp")
+    data: DataSection = DataSection()
+    horizon: HorizonSection = HorizonSection()
+    teacher: TeacherSection = TeacherSection()
+    distill: DistillSection = DistillSection()
+    eval: EvalSection = EvalSection()
+    serve: ServeSection = ServeSection()
+
+    _env_config: PluginConfig | None = PrivateAttr(None)
+    _decoder_config: PluginConfig | None = PrivateAttr(None)
+
+    @property
+    def env_config(self) -> PluginConfig:
+        assert self._env_config is not None, "recipe was not resolved through load_recipe/resolve_recipe"
+        return self._env_config
+
+    @property
+    def decoder_config(self) -> PluginConfig:
+        assert self._decoder_config is not None, "recipe was not resolved through load_recipe/resolve_recipe"
+        return self._decoder_config
+
+    def path(self, template: str) -> Path:
+        return Path(template.replace("{name}", self.name))
+
+    def resolved(self) -> dict[str, Any]:
+        """The fully resolved recipe, plugin defaults included, as plain JSON-able data."""
+        out = self.model_dump(mode="json")
+        out["env"] = {"name": self.env.name, **self.env_config.model_dump(mode="json")}
+        out["decoder"] = {"name": self.decoder.name, **self.decoder_config.model_dump(mode="json")}
+        return out
+
+    def section_digest(self, sections: Iterable[str]) -> str:
+        """SHA-256 over the resolved values of the named top-level sections (stage cache keys)."""
+        resolved = self.resolved()
+        chosen = {s: resolved[s] for s in sorted(sections)}
+        return hashlib.sha256(json.dumps(chosen, sort_keys=True).encode()).hexdigest()
+
+
+# ------------------------------------------------------------------------------------------------
+# Loading
+# ------------------------------------------------------------------------------------------------
+
+
+def deep_merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """Mappings merge key by key; anything else in ``top`` replaces ``base``'s value."""
+    out = copy.deepcopy(dict(base))
+    for key, value in top.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise RecipeError(str(path), ["file not found"])
+    if path.is_dir():
+        raise RecipeError(str(path), ["is a directory, expected a YAML recipe file"])
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise RecipeError(str(path), ["is not UTF-8 text"]) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise RecipeError(str(path), [f"invalid YAML: {where}{problem}"]) from None
+    if data is None:
+        raise RecipeError(str(path), ["is empty; expected a mapping with at least 'name' and 'env'"])
+    if not isinstance(data, dict):
+        raise RecipeError(str(path), [f"expected a mapping at the top level, found {type(data).__name__}"])
+    return data
+
+
+def load_raw(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """Read a recipe file and the chain of files it ``extends``, deep-merged, without validating."""
+    path = Path(path)
+    resolved = path.resolve()
+    if resolved in _chain:
+        cycle = " -> ".join(str(p) for p in (*_chain, resolved))
+        raise RecipeError(str(path), [f"'extends' forms a cycle: {cycle}"])
+    data = _read_yaml(path)
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise RecipeError(str(path), [f"extends: expected a file path, found {type(parent).__name__}"])
+    parent_path = Path(parent) if Path(parent).is_absolute() else path.parent / parent
+    if not parent_path.exists():
+        raise RecipeError(str(path), [f"extends: file not found: {parent_path}"])
+    return deep_merge(load_raw(parent_path, (*_chain, resolved)), data)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"teacher.steps=200"`` -> (["teacher", "steps"], 200); the value is read as YAML."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise RecipeError("--set", [f"expected KEY.PATH=VALUE, got {text!r}"])
+    try:
+        parsed = yaml.safe_load(value) if value.strip() else ""
+    except yaml.YAMLError:
+        parsed = value  # not valid YAML: take the text literally
+    return key.split("."), parsed
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    out = copy.deepcopy(data)
+    for text in overrides:
+        keys, value = parse_override(text)
+        node = out
+        for depth, key in enumerate(keys[:-1]):
+            child = node.get(key)
+            if child is None:
+                child = node[key] = {}
+            elif not isinstance(child, dict):
+                where = ".".join(keys[: depth + 1])
+                raise RecipeError("--set", [f"{text!r}: {where} is a {type(child).__name__}, not a section"])
+            node = child
+        node[keys[-1]] = value
+    return out
+
+
+def _describe(value: Any) -> str:
+    text = json.dumps(value, default=str) if not isinstance(value, str) else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _fields_at(model: type[BaseModel], loc: Sequence[str | int]) -> list[str]:
+    """Valid keys of the section that contains ``loc[-1]``, for 'did you mean' hints."""
+    current: Any = model
+    for part in loc[:-1]:
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return []
+        field_info = current.model_fields.get(str(part))
+        if field_info is None:
+            return []
+        current = field_info.annotation
+    if isinstance(current, type) and issubclass(current, BaseModel):
+        return list(current.model_fields)
+    return []
+
+
+def format_validation_error(
+    exc: ValidationError, model: type[BaseModel], prefix: Sequence[str] = ()
+) -> list[str]:
+    problems = []
+    for err in exc.errors(include_url=False):
+        loc = [str(p) for p in err["loc"]]
+        dotted = ".".join([*prefix, *loc]) or "(top level)"
+        kind = err["type"]
+        if kind == "extra_forbidden":
+            valid = [f for f in _fields_at(model, loc) if f != "name" or not prefix]
+            close = difflib.get_close_matches(loc[-1], valid, n=1, cutoff=0.6)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            listing = f" (valid keys: {', '.join(valid)})" if valid and not close else ""
+            problems.append(f"{dotted}: unknown key{hint}{listing}")
+        elif kind == "missing":
+            problems.append(f"{dotted}: required field is missing")
+        else:
+            found = f", found {_describe(err['input'])}" if "input" in err else ""
+            message = err["msg"]
+            if message.startswith("Value error, "):
+                message = message[len("Value error, ") :]
+            problems.append(f"{dotted}: {message}{found}")
+    return problems
+
+
+def _resolve_plugin(
+    recipe: Recipe, section: Literal["env", "decoder"], kind: registry.PluginKind
+) -> PluginConfig:
+    plugin_section: PluginSection = getattr(recipe, section)
+    try:
+        cls = registry.load(kind, plugin_section.name)
+    except registry.PluginError as exc:
+        raise RecipeError("recipe", [f"{section}.name: {exc}"]) from None
+    options = dict(plugin_section.model_extra or {})
+    try:
+        return cls.Config.model_validate(options)
+    except ValidationError as exc:
+        raise RecipeError("recipe", format_validation_error(exc, cls.Config, prefix=[section])) from None
+
+
+def resolve_recipe(data: Mapping[str, Any], source: str = "recipe") -> Recipe:
+    """Validate raw recipe data (after extends and overrides) into a :class:`Recipe`."""
+    try:
+        recipe = Recipe.model_validate(data)
+    except ValidationError as exc:
+        raise RecipeError(source, format_validation_error(exc, Recipe)) from None
+    problems: list[str] = []
+    configs: dict[str, PluginConfig] = {}
+    for section, kind in (("env", "env"), ("decoder", "decoder")):
+        try:
+            configs[section] = _resolve_plugin(recipe, section, kind)  # type: ignore[arg-type]
+        except RecipeError as exc:
+            problems.extend(exc.problems)
+    if problems:
+        raise RecipeError(source, problems)
+    recipe._env_config = configs["env"]
+    recipe._decoder_config = configs["decoder"]
+    return recipe
+
+
+def load_recipe(path: str | Path, overrides: Sequence[str] = ()) -> Recipe:
+    """Load, merge ``extends``, apply ``--set`` overrides and validate; raises :class:`RecipeError`."""
+    raw = apply_overrides(load_raw(path), overrides)
+    return resolve_recipe(raw, source=str(path))

@@ -1,0 +1,101 @@
+"""Plugin discovery through ``importlib.metadata`` entry points.
+
+Core never imports a plugin by name: every decoder and env, built in or third party, is found in the
+entry-point groups ``fodmp.decoders`` and ``fodmp.envs``.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
+from typing import Literal
+
+from fodmp_cli.api import Decoder, EnvPlugin
+
+DECODER_GROUP = "fodmp.decoders"
+ENV_GROUP = "fodmp.envs"
+PluginKind = Literal["decoder", "env"]
+_GROUPS: dict[PluginKind, str] = {"decoder": DECODER_GROUP, "env": ENV_GROUP}
+_BASES: dict[PluginKind, type] = {"decoder": Decoder, "env": EnvPlugin}
+
+
+class PluginError(LookupError):
+    """A plugin is unknown, fails to import, or is not the right kind of class."""
+
+
+@dataclass(frozen=True)
+class PluginInfo:
+    kind: PluginKind
+    name: str
+    target: str  # "module:attr" as declared in the entry point
+    module: str
+    distribution: str | None
+    version: str | None
+
+    def as_dict(self) -> dict[str, str | None]:
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "target": self.target,
+            "module": self.module,
+            "distribution": self.distribution,
+            "version": self.version,
+        }
+
+
+def _entry_points(kind: PluginKind) -> dict[str, EntryPoint]:
+    found: dict[str, EntryPoint] = {}
+    for ep in entry_points(group=_GROUPS[kind]):
+        # Several installed copies can declare the same name (e.g. an editable install beside a stale
+        # dist-info); the first one importlib.metadata reports wins, as it is the one on sys.path first.
+        found.setdefault(ep.name, ep)
+    return found
+
+
+def available(kind: PluginKind) -> list[PluginInfo]:
+    infos = []
+    for name, ep in sorted(_entry_points(kind).items()):
+        dist = ep.dist
+        infos.append(
+            PluginInfo(
+                kind=kind,
+                name=name,
+                target=ep.value,
+                module=ep.module,
+                distribution=dist.metadata["Name"] if dist is not None else None,
+                version=dist.version if dist is not None else None,
+            )
+        )
+    return infos
+
+
+def names(kind: PluginKind) -> list[str]:
+    return sorted(_entry_points(kind))
+
+
+def load(kind: PluginKind, name: str) -> type:
+    """The plugin class registered as ``name``; a PluginError with suggestions if there is none."""
+    eps = _entry_points(kind)
+    if name not in eps:
+        close = difflib.get_close_matches(name, list(eps), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        known = ", ".join(sorted(eps)) or "none installed"
+        raise PluginError(f"unknown {kind} {name!r}{hint}; available: {known}")
+    ep = eps[name]
+    try:
+        cls = ep.load()
+    except Exception as exc:  # a broken third-party plugin must not take the CLI down with a traceback
+        raise PluginError(f"{kind} plugin {name!r} ({ep.value}) failed to import: {exc}") from exc
+    base = _BASES[kind]
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise PluginError(f"{kind} plugin {name!r} ({ep.value}) is not a subclass of fodmp_cli.api.{base.__name__}")
+    return cls
+
+
+def load_decoder(name: str) -> type[Decoder]:
+    return load("decoder", name)
+
+
+def load_env(name: str) -> type[EnvPlugin]:
+    return load("env", name)
