@@ -1,0 +1,175 @@
+"""Collision-free agent paths around the T and speed-limited target sequences along them.
+
+Planning happens in the block's local frame, where the T is two axis-aligned boxes; inflated by the
+agent's radius plus a margin they are the region the agent's centre must stay out of. Paths come from
+a small visibility graph whose nodes sit just outside the inflated boxes' corners.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from fodmp_pusht import geometry
+
+R = geometry.AGENT_RADIUS
+#: clearance kept between the agent's surface and the block while travelling (obstacle inflation)
+CLEARANCE = 4.0
+#: how much further out than the obstacle the graph nodes sit, so node-to-node edges stay free
+NODE_OFFSET = 7.0
+
+# the T's boxes in local coordinates: (x_min, y_min, x_max, y_max)
+_BAR = (-60.0, 0.0, 60.0, 30.0)
+_STEM = (-15.0, 30.0, 15.0, 120.0)
+
+
+def _inflate(box: tuple[float, float, float, float], by: float) -> tuple[float, float, float, float]:
+    return (box[0] - by, box[1] - by, box[2] + by, box[3] + by)
+
+
+def _segment_hits_box(p: np.ndarray, q: np.ndarray, box: tuple[float, float, float, float]) -> bool:
+    """Whether segment p-q passes through the open box (Liang-Barsky clipping)."""
+    t0, t1 = 0.0, 1.0
+    d = q - p
+    for axis in (0, 1):
+        lo, hi = box[axis], box[axis + 2]
+        if abs(d[axis]) < 1e-12:
+            if p[axis] <= lo or p[axis] >= hi:
+                return False
+            continue
+        a = (lo - p[axis]) / d[axis]
+        b = (hi - p[axis]) / d[axis]
+        if a > b:
+            a, b = b, a
+        t0, t1 = max(t0, a), min(t1, b)
+        if t0 >= t1:
+            return False
+    return t1 - t0 > 1e-9
+
+
+def distance_to_block(point_local: np.ndarray) -> float:
+    """Distance from a local-frame point to the T (0 inside)."""
+    best = math.inf
+    for box in (_BAR, _STEM):
+        dx = max(box[0] - point_local[0], 0.0, point_local[0] - box[2])
+        dy = max(box[1] - point_local[1], 0.0, point_local[1] - box[3])
+        best = min(best, math.hypot(dx, dy))
+    return best
+
+
+def closest_block_point(point_local: np.ndarray) -> np.ndarray:
+    """The point of the T nearest to a local-frame point (the point itself when inside)."""
+    best, best_d = point_local, math.inf
+    for box in (_BAR, _STEM):
+        c = np.array([min(max(point_local[0], box[0]), box[2]), min(max(point_local[1], box[1]), box[3])])
+        d = float(np.hypot(*(point_local - c)))
+        if d < best_d:
+            best, best_d = c, d
+    return best
+
+
+class PathPlanner:
+    """Shortest paths for the agent's centre around the T at one block pose (local frame inside)."""
+
+    def __init__(self, block_pose: np.ndarray, clearance: float = CLEARANCE) -> None:
+        self.pose = np.asarray(block_pose, dtype=np.float64)
+        self.obstacles = [_inflate(b, R + clearance) for b in (_BAR, _STEM)]
+        node_pad = R + clearance + NODE_OFFSET
+        bx0, by0, bx1, by1 = _inflate(_BAR, node_pad)
+        sx0, _, sx1, sy1 = _inflate(_STEM, node_pad)
+        self.nodes = [
+            np.array(p)
+            for p in (
+                (bx0, by0), (bx1, by0), (bx1, by1), (bx0, by1),  # around the bar
+                (sx0, sy1), (sx1, sy1),  # the stem's foot
+                (sx0, by1), (sx1, by1),  # the two notches between bar and stem
+            )
+        ]  # fmt: skip
+        n = len(self.nodes)
+        self._edges: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+        for i in range(n):
+            for j in range(i + 1, n):
+                if self.visible(self.nodes[i], self.nodes[j]):
+                    w = float(np.hypot(*(self.nodes[i] - self.nodes[j])))
+                    self._edges[i].append((j, w))
+                    self._edges[j].append((i, w))
+
+    def inside(self, p: np.ndarray) -> bool:
+        """Whether a local point lies in the travel obstacle (too close to the block)."""
+        return any(b[0] < p[0] < b[2] and b[1] < p[1] < b[3] for b in self.obstacles)
+
+    def visible(self, p: np.ndarray, q: np.ndarray) -> bool:
+        return not any(_segment_hits_box(p, q, box) for box in self.obstacles)
+
+    def local(self, world: np.ndarray) -> np.ndarray:
+        return geometry.to_local(self.pose, np.asarray(world, dtype=np.float64).reshape(1, 2))[0]
+
+    def world(self, local_points: Sequence[np.ndarray]) -> list[np.ndarray]:
+        return list(geometry.to_world(self.pose, np.array(local_points).reshape(-1, 2)))
+
+    def shortest(self, start: np.ndarray, goal: np.ndarray) -> tuple[list[np.ndarray], float] | None:
+        """Local-frame waypoints from ``start`` to ``goal`` (both outside the obstacle) and the length."""
+        if self.visible(start, goal):
+            return [start, goal], float(np.hypot(*(goal - start)))
+        n = len(self.nodes)
+        goal_links = [(i, float(np.hypot(*(self.nodes[i] - goal)))) for i in range(n) if self.visible(self.nodes[i], goal)]
+        if not goal_links:
+            return None
+        goal_cost = dict(goal_links)
+        dist = [math.inf] * n
+        prev: list[int | None] = [None] * n
+        heap: list[tuple[float, int]] = []
+        for i in range(n):
+            if self.visible(start, self.nodes[i]):
+                dist[i] = float(np.hypot(*(self.nodes[i] - start)))
+                heapq.heappush(heap, (dist[i], i))
+        best, best_node = math.inf, -1
+        while heap:
+            d, i = heapq.heappop(heap)
+            if d > dist[i] or d >= best:
+                continue
+            if i in goal_cost and d + goal_cost[i] < best:
+                best, best_node = d + goal_cost[i], i
+            for j, w in self._edges[i]:
+                if d + w < dist[j]:
+                    dist[j] = d + w
+                    prev[j] = i
+                    heapq.heappush(heap, (dist[j], j))
+        if best_node < 0:
+            return None
+        chain = [best_node]
+        while prev[chain[-1]] is not None:
+            chain.append(prev[chain[-1]])  # type: ignore[arg-type]
+        return [start, *[self.nodes[i] for i in reversed(chain)], goal], best
+
+
+def targets_along(
+    waypoints: Sequence[np.ndarray],
+    start_speed: float,
+    max_speed: float,
+    end_speed: float,
+    accel: float,
+) -> list[np.ndarray]:
+    """Per-step targets along a world-frame polyline: speed ramps by ``accel`` px/step^2 up to
+    ``max_speed`` px/step and down to ``end_speed`` at the end; the last target is the last waypoint."""
+    pts = [np.asarray(p, dtype=np.float64) for p in waypoints]
+    seg = [float(np.hypot(*(b - a))) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+    total = sum(seg)
+    if total < 1e-9:
+        return []
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    out: list[np.ndarray] = []
+    s, v = 0.0, max(0.0, start_speed)
+    while s < total - 1e-9:
+        remaining = total - s
+        v_brake = math.sqrt(end_speed**2 + 2 * accel * remaining)
+        v = min(max_speed, v + accel, v_brake)
+        v = max(v, min(end_speed, max_speed), 0.5)
+        s = min(total, s + v)
+        k = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
+        frac = 0.0 if seg[k] < 1e-12 else (s - cum[k]) / seg[k]
+        out.append(pts[k] + frac * (pts[k + 1] - pts[k]))
+    return out

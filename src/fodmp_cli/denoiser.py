@@ -1,0 +1,97 @@
+"""The trajectory denoiser: parameter network E plus decoder, preconditioned (MPD's design).
+
+``D(x, o, y0, dy0, sigma) = c_skip x + c_out Decode(E(c_in x, o, [y0, dy0 dt], c_noise), y0, dy0)``
+
+Everything here works in normalized units (positions in [-1, 1] per dimension, velocities scaled alike).
+With the ``mpd`` preconditioning (c_skip 0, c_out 1) the denoised trajectory is a decoder output, so it
+meets the boundary conditions ``pos(0) = y0, vel(0) = dy0`` at every noise level.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from fodmp_cli.api import Decoder
+from fodmp_cli.diffusion import Preconditioning, sample_ode
+from fodmp_cli.nets import NetShapes
+
+
+class TrajectoryDenoiser(nn.Module):
+    def __init__(self, net: nn.Module, decoder: Decoder, precond: Preconditioning, shapes: NetShapes) -> None:
+        super().__init__()
+        self.net = net
+        self.decoder = decoder
+        self.precond = precond
+        self.shapes = shapes
+
+    def state_features(self, y0: torch.Tensor, dy0: torch.Tensor) -> torch.Tensor:
+        # dy0 is per second; times dt it is a per-step change, on the same scale as positions.
+        return torch.cat([y0, dy0 * self.decoder.grid.dt], dim=-1)
+
+    def param_net(
+        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: torch.Tensor
+    ) -> torch.Tensor:
+        """``E``: decoder parameters estimated from the noisy trajectory ``x[B, T, D]`` at noise ``sigma[B]``."""
+        _, _, c_in, c_noise = self.precond.coefficients(sigma)
+        return self.net(x * c_in.view(-1, 1, 1), obs, self.state_features(y0, dy0), c_noise)
+
+    def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.decoder.decode(params, y0, dy0)
+
+    def forward(
+        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: torch.Tensor
+    ) -> torch.Tensor:
+        """The denoised trajectory ``D(x, sigma)`` ``[B, T, D]``."""
+        c_skip, c_out, _, _ = self.precond.coefficients(sigma)
+        pos, _ = self.decode(self.param_net(x, obs, y0, dy0, sigma), y0, dy0)
+        return c_skip.view(-1, 1, 1) * x + c_out.view(-1, 1, 1) * pos
+
+    @torch.no_grad()
+    def sample(
+        self,
+        obs: torch.Tensor,
+        y0: torch.Tensor,
+        dy0: torch.Tensor,
+        sigmas: torch.Tensor,
+        solver: str,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Multi-step sampling; returns decoder parameters ``[B, P]`` of the final trajectory."""
+        batch = obs.shape[0]
+        shape = (batch, self.shapes.pred_steps, self.shapes.dof)
+        noise = torch.randn(shape, generator=generator, device=generator.device if generator else "cpu")
+        x = noise.to(obs.device, obs.dtype) * float(sigmas[0])
+        # All steps but the last follow the ODE; the last one (to sigma 0) is the denoiser itself, whose
+        # parameters are the plan. With c_skip = 0 those are E's output exactly; otherwise the skip term
+        # is mixed in and fit() recovers parameters of the result (exact for the chunk decoder).
+        x = sample_ode(lambda xt, s: self(xt, obs, y0, dy0, s), x, sigmas[:-1], solver)
+        last = torch.full((batch,), float(sigmas[-2]), dtype=x.dtype, device=x.device)
+        params = self.param_net(x, obs, y0, dy0, last)
+        if self.precond.kind == "mpd":
+            return params
+        c_skip, c_out, _, _ = self.precond.coefficients(last)
+        pos, _ = self.decode(params, y0, dy0)
+        return self.decoder.fit(c_skip.view(-1, 1, 1) * x + c_out.view(-1, 1, 1) * pos, y0, dy0)
+
+
+def build_denoiser(model_meta: dict) -> TrajectoryDenoiser:
+    """Rebuild a denoiser from the ``model`` block of policy metadata (also used to create one for training)."""
+    from fodmp_cli import registry
+    from fodmp_cli.api import TimeGrid
+    from fodmp_cli.nets import build_network
+
+    decoder_cls = registry.load_decoder(model_meta["decoder"]["name"])
+    grid = TimeGrid(dt=float(model_meta["grid"]["dt"]), steps=int(model_meta["grid"]["steps"]))
+    decoder = decoder_cls(decoder_cls.Config.model_validate(model_meta["decoder"]["config"]), grid, int(model_meta["dof"]))
+    shapes = NetShapes(
+        pred_steps=grid.steps,
+        dof=int(model_meta["dof"]),
+        obs_steps=int(model_meta["obs_steps"]),
+        obs_dim=int(model_meta["obs_dim"]),
+        num_params=decoder.num_params,
+    )
+    network = dict(model_meta["network"])
+    net = build_network(network.pop("kind"), shapes, **network)
+    precond = Preconditioning(kind=model_meta["precond"]["kind"], sigma_data=float(model_meta["precond"]["sigma_data"]))
+    return TrajectoryDenoiser(net, decoder, precond, shapes)

@@ -1,0 +1,203 @@
+"""``fodmp eval``: closed-loop rollouts of a policy file, with metrics that can be trusted.
+
+Every report states the success definition, episode count, a Wilson 95% interval, the seed list, the
+model's hash and the sampler's network calls per plan; latency is per plan at batch 1 after warm-up
+(network plus decode), measured around the call that produces the plan.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fodmp_cli import registry
+from fodmp_cli.artifacts import atomic_write_json, file_sha256, read_policy_metadata
+from fodmp_cli.errors import UserError
+from fodmp_cli.policy import Policy, RecedingHorizonController
+
+WARMUP_PLANS = 5
+
+
+def resolve_policy_path(target: Path) -> Path:
+    """A run directory (its ``policy.safetensors``) or a policy/model file itself."""
+    if target.is_dir():
+        path = target / "policy.safetensors"
+        if not path.exists():
+            raise UserError(f"{target}: run directory has no policy.safetensors (did its training finish?)")
+        return path
+    if not target.exists():
+        raise UserError(f"{target}: no such run directory or model file")
+    return target
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def smoothness(commanded: np.ndarray, seams: list[int], dt: float) -> dict[str, float]:
+    """Mean squared jerk of the commanded trajectory and acceleration at plan seams vs elsewhere."""
+    if len(commanded) < 4:
+        return {"mean_squared_jerk": 0.0, "seam_accel": 0.0, "nonseam_accel": 0.0}
+    acc = np.diff(commanded, n=2, axis=0) / dt**2  # acc[k] is centred on commanded[k + 1]
+    jerk = np.diff(commanded, n=3, axis=0) / dt**3
+    acc_norm = np.linalg.norm(acc, axis=1)
+    # The seam at commanded index s changes the velocity between s-1 and s: that is acc[s - 2] (centred on s-1).
+    seam_rows = sorted({s - 2 for s in seams if s >= 2 and s - 2 < len(acc)})
+    mask = np.zeros(len(acc), dtype=bool)
+    mask[seam_rows] = True
+    return {
+        "mean_squared_jerk": float(np.mean(jerk**2)),
+        "seam_accel": float(acc_norm[mask].mean()) if mask.any() else 0.0,
+        "nonseam_accel": float(acc_norm[~mask].mean()) if (~mask).any() else 0.0,
+    }
+
+
+def run_episode(policy: Policy, plugin: Any, env: Any, seed: int, max_steps: int) -> dict[str, Any]:
+    controller = RecedingHorizonController(policy, plugin, policy.meta["action_mapping"]["initial_state"])
+    policy.reseed(seed)
+    obs, info = env.reset(seed=seed)
+    record = plugin.record(obs, info)
+    controller.reset(record)
+    success, score, steps, first_success = False, plugin.score(info), 0, None
+    for step in range(max_steps):
+        action = controller.act(record)
+        obs, _, terminated, truncated, info = env.step(action)
+        record = plugin.record(obs, info)
+        controller.observe(record)
+        steps = step + 1
+        score = max(score, plugin.score(info))
+        if plugin.is_success(info) and not success:
+            success, first_success = True, steps
+        if terminated or truncated:
+            break
+    commanded = np.asarray(controller.stats.commanded)
+    return {
+        "seed": seed,
+        "success": success,
+        "score": float(score),
+        "steps": steps,
+        "first_success_step": first_success,
+        "plan_ms": controller.stats.plan_ms,
+        "smoothness": smoothness(commanded, controller.stats.seams, policy.dt),
+    }
+
+
+def _rollouts(policy_path: str, seeds: list[int], max_steps: int | None, threads: int | None) -> str:
+    """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries)."""
+    import torch
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    warnings.filterwarnings("ignore", category=UserWarning)
+    policy = Policy.from_file(Path(policy_path))
+    env_meta = policy.meta["env"]
+    plugin_cls = registry.load_env(env_meta["name"])
+    plugin = plugin_cls(plugin_cls.Config.model_validate(env_meta["config"]))
+    spec = plugin.spec()
+    env = plugin.make_env()
+    limit = max_steps or spec.max_episode_steps
+    try:
+        # Warm-up: first calls pay for allocation and kernel selection; they are not what a robot sees.
+        obs, info = env.reset(seed=seeds[0])
+        controller = RecedingHorizonController(policy, plugin, "measured")
+        controller.reset(plugin.record(obs, info))
+        for _ in range(WARMUP_PLANS):
+            controller.plan = None
+            controller.act(plugin.record(obs, info))
+        results = [run_episode(policy, plugin, env, seed, limit) for seed in seeds]
+    finally:
+        env.close()
+    return json.dumps(results)
+
+
+def evaluate(
+    target: Path, episodes: int, seed: int, workers: int = 1, max_steps: int | None = None,
+    out: Path | None = None, quiet: bool = False,
+) -> dict[str, Any]:
+    from fodmp_cli.progress import ProgressBar
+
+    policy_path = resolve_policy_path(target)
+    meta = read_policy_metadata(policy_path)
+    seeds = [seed + i for i in range(episodes)]
+    overlap = sorted(set(seeds) & set(meta.get("dataset_seeds", [])))
+    if overlap:
+        raise UserError(f"eval seeds overlap the training episodes' seeds (e.g. {overlap[:3]}); choose another --seed")
+    started = time.time()
+    chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
+    results: list[dict[str, Any]] = []
+    with ProgressBar("eval", total=episodes, quiet=quiet) as bar:
+        if len(chunks) == 1:
+            for s in seeds:
+                results.extend(json.loads(_rollouts(str(policy_path), [s], max_steps, None)))
+                bar.advance(1, status=f"success {sum(r['success'] for r in results)}/{len(results)}")
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(len(chunks)) as pool:
+                pending = [pool.apply_async(_rollouts, (str(policy_path), c, max_steps, 1)) for c in chunks]
+                for job in pending:
+                    part = json.loads(job.get())
+                    results.extend(part)
+                    bar.advance(len(part), status=f"success {sum(r['success'] for r in results)}/{len(results)}")
+    results.sort(key=lambda r: r["seed"])
+    report = summarize(meta, results, policy_path, time.time() - started)
+    out_path = out if out is not None else (target / "eval.json" if target.is_dir() else None)
+    if out_path is not None:
+        atomic_write_json(out_path, report)
+        report["written_to"] = str(out_path)
+    return report
+
+
+def summarize(meta: dict[str, Any], results: list[dict[str, Any]], policy_path: Path, seconds: float) -> dict[str, Any]:
+    n = len(results)
+    successes = sum(r["success"] for r in results)
+    plan_ms = np.array([ms for r in results for ms in r["plan_ms"]])
+    low, high = wilson_interval(successes, n)
+    smooth = {k: float(np.mean([r["smoothness"][k] for r in results])) for k in results[0]["smoothness"]}
+    sampler = meta["sampler"]
+    from fodmp_cli.diffusion import network_calls
+
+    calls = int(sampler["steps"]) if meta["kind"] == "student" else network_calls(int(sampler["steps"]), sampler["solver"])
+    return {
+        "method": meta["method"],
+        "kind": meta["kind"],
+        "env": meta["env"]["name"],
+        "env_config": meta["env"]["config"],
+        "episodes": n,
+        "success_rate": successes / n,
+        "success_ci95": [low, high],
+        "success_definition": meta.get("success_definition", "plugin is_success(info) at any step of the episode"),
+        "mean_score": float(np.mean([r["score"] for r in results])),
+        "score_definition": "mean over episodes of the max per-step score",
+        "mean_episode_steps": float(np.mean([r["steps"] for r in results])),
+        "episode_steps": [r["steps"] for r in results],
+        "sampler_steps": int(sampler["steps"]),
+        "network_calls_per_plan": calls,
+        "sampler": sampler,
+        "latency_ms": {
+            "p50": float(np.percentile(plan_ms, 50)),
+            "p99": float(np.percentile(plan_ms, 99)),
+            "mean": float(plan_ms.mean()),
+            "plans": len(plan_ms),
+            "batch": 1,
+            "includes": "network + decode, after warm-up",
+        },
+        "smoothness": smooth,
+        "seeds": [r["seed"] for r in results],
+        "successes_by_seed": {str(r["seed"]): r["success"] for r in results},
+        "model": str(policy_path),
+        "model_sha256": file_sha256(policy_path),
+        "seconds": seconds,
+    }

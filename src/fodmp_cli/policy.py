@@ -1,0 +1,183 @@
+"""Policy (observation history -> Plan) and the receding-horizon controller that executes plans.
+
+A :class:`Policy` is built from a policy file alone (see ``artifacts.py``); teacher and student files
+share this interface, so evaluation, export and serving never care which one they hold.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from fodmp_cli.artifacts import load_policy_tensors, read_policy_metadata
+from fodmp_cli.data.normalizer import Normalizer
+from fodmp_cli.errors import UserError
+
+
+@dataclass
+class Plan:
+    """A decoded plan in env units: ``pos/vel[T, D]`` at ``times[T]`` seconds after it starts."""
+
+    params: np.ndarray
+    times: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    y0: np.ndarray
+    dy0: np.ndarray
+    computed_at: float
+    compute_ms: float
+
+
+class Policy:
+    """Plans from a window of observations and the decoder's initial state."""
+
+    def __init__(self, meta: dict[str, Any], tensors: Mapping[str, torch.Tensor], seed: int = 0) -> None:
+        from fodmp_cli.denoiser import build_denoiser
+
+        self.meta = meta
+        self.kind = meta["kind"]
+        self.method = meta["method"]
+        model_tensors = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+        self.normalizer = Normalizer.from_state_tensors(tensors, ["obs", "traj"])
+        if self.kind == "teacher":
+            self.model = build_denoiser(meta["model"])
+        elif self.kind == "student":
+            from fodmp_cli.distill import build_student
+
+            self.model = build_student(meta["model"])
+        else:
+            raise UserError(f"policy kind {self.kind!r} is not known (expected teacher or student)")
+        missing, unexpected = self.model.load_state_dict(model_tensors, strict=False)
+        if missing or unexpected:
+            raise UserError(f"policy weights do not match the model: missing {missing[:5]}, unexpected {unexpected[:5]}")
+        self.model.eval()
+        self.obs_steps = int(meta["horizon"]["obs"])
+        self.pred_steps = int(meta["horizon"]["pred"])
+        self.act_steps = int(meta["horizon"]["act"])
+        self.dt = float(meta["control_dt"])
+        self.dof = int(meta["model"]["dof"])
+        self.obs_dim = int(meta["model"]["obs_dim"])
+        self.sampler = dict(meta["sampler"])
+        self.generator = torch.Generator().manual_seed(seed)
+        self.times = self.dt * np.arange(1, self.pred_steps + 1)
+
+    @classmethod
+    def from_file(cls, path: Path, seed: int = 0) -> Policy:
+        meta = read_policy_metadata(path)
+        return cls(meta, load_policy_tensors(path), seed=seed)
+
+    def reseed(self, seed: int) -> None:
+        self.generator.manual_seed(seed)
+
+    @property
+    def network_calls(self) -> int:
+        """Network evaluations per plan (the sampler steps a user compares across methods)."""
+        if self.kind == "student":
+            return int(self.sampler["steps"])
+        from fodmp_cli.diffusion import network_calls
+
+        return network_calls(int(self.sampler["steps"]), self.sampler["solver"])
+
+    @torch.inference_mode()
+    def plan_batch(
+        self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``obs[B, T_obs, O]``, ``y0/dy0[B, D]`` in env units -> ``params, pos[B,T,D], vel[B,T,D]``."""
+        self._check(obs, y0, dy0)
+        norm = self.normalizer
+        obs_n = norm.normalize("obs", torch.as_tensor(obs, dtype=torch.float32).reshape(*obs.shape[:2], -1))
+        y0_n = norm.normalize("traj", torch.as_tensor(y0, dtype=torch.float32))
+        dy0_n = norm.scale_rate("traj", torch.as_tensor(dy0, dtype=torch.float32))
+        params = self.model.plan_params(obs_n, y0_n, dy0_n, self.sampler, self.generator) if self.kind == "student" \
+            else self.model.sample(obs_n, y0_n, dy0_n, self._teacher_sigmas(), self.sampler["solver"], self.generator)
+        pos_n, vel_n = self.model.decode(params, y0_n, dy0_n)
+        pos = norm.unnormalize("traj", pos_n)
+        vel = norm.unscale_rate("traj", vel_n)
+        return params.numpy(), pos.numpy().astype(np.float64), vel.numpy().astype(np.float64)
+
+    def plan(self, obs_history: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> Plan:
+        """One plan at batch 1 from ``obs_history[T_obs, O]``; times its network plus decode."""
+        start = time.perf_counter()
+        params, pos, vel = self.plan_batch(obs_history[None], np.asarray(y0)[None], np.asarray(dy0)[None])
+        elapsed = (time.perf_counter() - start) * 1000.0
+        return Plan(params=params[0], times=self.times.copy(), pos=pos[0], vel=vel[0], y0=np.asarray(y0),
+                    dy0=np.asarray(dy0), computed_at=time.time(), compute_ms=elapsed)
+
+    def _teacher_sigmas(self) -> torch.Tensor:
+        from fodmp_cli.diffusion import geometric_sigmas
+
+        if not hasattr(self, "_sigmas"):
+            s = self.sampler
+            self._sigmas = geometric_sigmas(float(s["sigma_max"]), float(s["sigma_min"]), int(s["steps"])).float()
+        return self._sigmas
+
+    def _check(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> None:
+        batch = obs.shape[0]
+        flat = int(np.prod(obs.shape[2:])) if obs.ndim >= 3 else -1
+        if obs.ndim < 3 or obs.shape[1] != self.obs_steps or flat != self.obs_dim:
+            raise ValueError(f"observations must be [B, {self.obs_steps}, {self.obs_dim}], got {list(obs.shape)}")
+        for name, arr in (("y0", y0), ("dy0", dy0)):
+            if arr.shape != (batch, self.dof):
+                raise ValueError(f"{name} must be [{batch}, {self.dof}], got {list(arr.shape)}")
+        for name, arr in (("observations", obs), ("y0", y0), ("dy0", dy0)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} contain NaN or Inf")
+
+
+@dataclass
+class ControllerStats:
+    """What one executed episode looked like from the controller's side."""
+
+    plan_ms: list[float] = field(default_factory=list)
+    commanded: list[np.ndarray] = field(default_factory=list)
+    seams: list[int] = field(default_factory=list)  # indices into ``commanded`` where a new plan began
+
+
+class RecedingHorizonController:
+    """Executes ``act`` steps of each plan, then replans from the commanded (or measured) state.
+
+    Commanded state follows the training convention (``data/windows.py``): ``y0`` is the last commanded
+    point and ``dy0`` its finite-difference velocity, so a plan always starts where the previous one
+    left the robot; that is what keeps ProDMP plans continuous across seams.
+    """
+
+    def __init__(self, policy: Policy, plugin: Any, initial_state: str) -> None:
+        self.policy = policy
+        self.plugin = plugin
+        self.initial_state = initial_state
+        self.obs_key = plugin.spec().obs_key
+
+    def reset(self, record: Mapping[str, np.ndarray]) -> None:
+        first = np.asarray(record[self.obs_key], dtype=np.float64).reshape(-1)
+        self.history: deque[np.ndarray] = deque([first] * self.policy.obs_steps, maxlen=self.policy.obs_steps)
+        self.y_prev, self.dy_prev = (np.asarray(a, dtype=np.float64) for a in self.plugin.measured_trajectory_state(record))
+        self.plan: Plan | None = None
+        self.index = 0
+        self.stats = ControllerStats()
+
+    def observe(self, record: Mapping[str, np.ndarray]) -> None:
+        self.history.append(np.asarray(record[self.obs_key], dtype=np.float64).reshape(-1))
+
+    def act(self, record: Mapping[str, np.ndarray]) -> np.ndarray:
+        if self.plan is None or self.index >= self.policy.act_steps:
+            if self.initial_state == "measured":
+                y0, dy0 = self.plugin.measured_trajectory_state(record)
+            else:
+                y0, dy0 = self.y_prev, self.dy_prev
+            self.plan = self.policy.plan(np.stack(self.history), np.asarray(y0, np.float64), np.asarray(dy0, np.float64))
+            self.stats.plan_ms.append(self.plan.compute_ms)
+            self.stats.seams.append(len(self.stats.commanded))
+            self.index = 0
+        pos, vel = self.plan.pos[self.index], self.plan.vel[self.index]
+        self.index += 1
+        self.dy_prev = (pos - self.y_prev) / self.policy.dt
+        self.y_prev = pos
+        self.stats.commanded.append(pos)
+        return np.asarray(self.plugin.action_from_plan(pos, vel, record))

@@ -1,0 +1,72 @@
+"""Plugin discovery through entry points, built in and third party alike."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fodmp_cli import registry
+from fodmp_cli.api import Decoder, EnvPlugin
+
+
+def test_builtin_decoders_are_discovered() -> None:
+    names = registry.names("decoder")
+    assert {"prodmp", "bspline", "chunk"} <= set(names)
+    for info in registry.available("decoder"):
+        if info.name in {"prodmp", "bspline", "chunk"}:
+            assert info.distribution == "fodmp"
+    assert issubclass(registry.load_decoder("chunk"), Decoder)
+
+
+def test_third_party_env_plugin_is_discovered(fake_env_plugin: Path) -> None:
+    infos = {i.name: i for i in registry.available("env")}
+    assert infos["fake"].distribution == "fodmp-fake-plugin"
+    assert infos["fake"].module == "fodmp_fake_plugin"
+    cls = registry.load_env("fake")
+    assert issubclass(cls, EnvPlugin)
+    plugin = cls(cls.Config())
+    assert plugin.spec().obs_key == "state"
+
+
+def test_unknown_and_broken_plugins_raise_plugin_error(fake_env_plugin: Path) -> None:
+    with pytest.raises(registry.PluginError, match="did you mean 'fake'"):
+        registry.load_env("fakee")
+    with pytest.raises(registry.PluginError, match="failed to import"):
+        registry.load_env("broken")
+
+
+def test_plugin_that_is_not_a_plugin_class_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from conftest import write_plugin_distribution
+
+    root = write_plugin_distribution(
+        tmp_path / "site2", "not-a-plugin", "not_a_plugin", "class Thing:\n    pass\n",
+        {"fodmp.decoders": {"thing": "not_a_plugin:Thing"}},
+    )
+    monkeypatch.syspath_prepend(str(root))
+    with pytest.raises(registry.PluginError, match="not a subclass of fodmp_cli.api.Decoder"):
+        registry.load_decoder("thing")
+
+
+def test_cli_plugins_json_lists_builtin_and_third_party(fake_env_plugin: Path) -> None:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(fake_env_plugin), os.environ.get("PYTHONPATH", "")]))
+    result = subprocess.run(
+        [sys.executable, "-m", "fodmp_cli", "plugins", "--json"], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    listing = json.loads(result.stdout)
+    decoders = {d["name"]: d for d in listing["decoders"]}
+    assert {"prodmp", "bspline", "chunk"} <= set(decoders)
+    assert decoders["prodmp"]["module"] == "fodmp_prodmp"
+    envs = {e["name"]: e for e in listing["envs"]}
+    assert envs["fake"]["distribution"] == "fodmp-fake-plugin"
+
+
+def test_cli_version() -> None:
+    result = subprocess.run([sys.executable, "-m", "fodmp_cli", "--version"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0
+    assert result.stdout.startswith("fodmp ")
