@@ -38,7 +38,7 @@ def write_plugin_distribution(
     return root
 
 
-FAKE_ENV_SOURCE = '''
+FAKE_ENV_SOURCE = """
 from fodmp_cli.api import ActionMapping, EnvPlugin, EnvSpec, Expert, PluginConfig
 import numpy as np
 
@@ -79,7 +79,7 @@ class FakeEnvPlugin(EnvPlugin):
 
     def measured_trajectory_state(self, record):
         return record["state"], np.zeros(2)
-'''
+"""
 
 
 @pytest.fixture

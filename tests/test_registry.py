@@ -44,11 +44,14 @@ def test_plugin_that_is_not_a_plugin_class_is_refused(tmp_path: Path, monkeypatc
     from conftest import write_plugin_distribution
 
     root = write_plugin_distribution(
-        tmp_path / "site2", "not-a-plugin", "not_a_plugin", "class Thing:\n    pass\n",
+        tmp_path / "site2",
+        "not-a-plugin",
+        "not_a_plugin",
+        "class Thing:\n    pass\n",
         {"fodmp.decoders": {"thing": "not_a_plugin:Thing"}},
     )
     monkeypatch.syspath_prepend(str(root))
-    with pytest.raises(registry.PluginError, match="not a subclass of fodmp_cli.api.Decoder"):
+    with pytest.raises(registry.PluginError, match=r"not a subclass of fodmp_cli\.api\.Decoder"):
         registry.load_decoder("thing")
 
 
@@ -67,6 +70,8 @@ def test_cli_plugins_json_lists_builtin_and_third_party(fake_env_plugin: Path) -
 
 
 def test_cli_version() -> None:
-    result = subprocess.run([sys.executable, "-m", "fodmp_cli", "--version"], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "fodmp_cli", "--version"], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0
     assert result.stdout.startswith("fodmp ")

@@ -24,9 +24,7 @@ class ChunkDecoder(Decoder):
     def params_per_dof(cls, config: PluginConfig, grid: TimeGrid) -> int:
         return grid.steps
 
-    def decode(
-        self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         self.check_inputs(params, y0, dy0)
         pos = params.reshape(params.shape[0], self.grid.steps, self.dof)
         previous = torch.cat([y0.unsqueeze(1).to(pos.dtype), pos[:, :-1]], dim=1)

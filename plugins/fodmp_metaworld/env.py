@@ -1,4 +1,4 @@
-"""The gymnasium env ``fodmp/MetaWorld-v0``: MetaWorld MT1 with seeded episodes, ``is_success`` and set-points.
+"""The gymnasium env ``fodmp/MetaWorld-v0``: MetaWorld MT1 with seeded episodes, success and set-points.
 
 Seeding. MT1 builds 50 goal vectors from its make seed, and its ``RandomTaskSelectWrapper`` picks one on
 every reset from an RNG that ``reset(seed=...)`` never reaches: ``SawyerXYZEnv.reset`` ignores the seed.
@@ -160,4 +160,3 @@ def _configure_cheap_rendering(base: Any, camera_name: str) -> bool:
     model.mat_reflectance[:] = 0.0
     camera_up = base.data.camera(camera_name).xmat.reshape(3, 3)[:, 1]
     return bool(camera_up[2] < 0.0)
-

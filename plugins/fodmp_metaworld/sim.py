@@ -8,19 +8,19 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("MUJOCO_GL", "egl")  # before the imports below load mujoco
 
-import functools  # noqa: E402 - every import below must follow the MUJOCO_GL default above
-import warnings  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from importlib.metadata import PackageNotFoundError, version  # noqa: E402
-from typing import Any  # noqa: E402
+import functools
+import warnings
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
-import metaworld  # noqa: E402, F401 - importing it registers the Meta-World/* gymnasium ids
-import mujoco  # noqa: E402
-from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
-from metaworld.policies import ENV_POLICY_MAP  # noqa: E402
-from metaworld.wrappers import RandomTaskSelectWrapper  # noqa: E402
+import metaworld  # noqa: F401 - importing it registers the Meta-World/* gymnasium ids
+import mujoco
+from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+from metaworld.policies import ENV_POLICY_MAP
+from metaworld.wrappers import RandomTaskSelectWrapper
 
 # The scripted policies warn on most steps that their gains exceed the action range (the env clips).
 warnings.filterwarnings("ignore", category=UserWarning, module=r"metaworld(\.|$)")
@@ -75,7 +75,7 @@ def task_constants(task: str) -> TaskConstants:
 
 
 def package_versions() -> dict[str, Any]:
-    """Versions of the simulation stack, stored with every dataset and eval (experts regress across releases)."""
+    """Versions of the simulation stack, stored with datasets and evals (experts regress between releases)."""
     out: dict[str, Any] = {}
     for dist in ("metaworld", "mujoco", "gymnasium"):
         try:

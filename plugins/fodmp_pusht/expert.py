@@ -155,10 +155,11 @@ class PushTExpert(Expert):
         push_speed = float(np.clip(error0 / 5.0, s.min_push_speed, s.max_push_speed))
         max_push_steps = int(np.clip(math.ceil(1.5 * error0 / push_speed) + 2, 3, 12))
         planner = PathPlanner(pose)
-        start, start_path = self._start(planner, agent)
-        prev = self._last_target if self._last_target is not None else agent
-        start_speed = float(np.hypot(*(agent - prev))) if self._last_target is not None else 0.0
-        start_speed = min(start_speed, s.travel_speed)
+        # travel continues from the last commanded target (where the lagging agent is heading), so the
+        # commanded trajectory has no jump back at the seam between two plans; plans end on a held target
+        origin = self._last_target if self._last_target is not None else agent
+        start, start_path = self._start(planner, origin)
+        start_speed = 0.0
 
         points, normals = _contact_samples(s.contact_spacing, float(self._rng.uniform()))
         screened: list[tuple[float, int, int]] = []

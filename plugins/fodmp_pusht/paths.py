@@ -153,23 +153,40 @@ def targets_along(
     end_speed: float,
     accel: float,
 ) -> list[np.ndarray]:
-    """Per-step targets along a world-frame polyline: speed ramps by ``accel`` px/step^2 up to
-    ``max_speed`` px/step and down to ``end_speed`` at the end; the last target is the last waypoint."""
+    """Per-step targets along a world-frame polyline.
+
+    Speed (px/step) ramps up by at most ``accel`` per step to ``max_speed`` and down to ``end_speed`` at
+    the end; at each corner it is capped so the velocity's change there stays within ``2 * accel``
+    (a sharp turn is taken slowly). The last target is the last waypoint.
+    """
     pts = [np.asarray(p, dtype=np.float64) for p in waypoints]
-    seg = [float(np.hypot(*(b - a))) for a, b in zip(pts[:-1], pts[1:], strict=True)]
-    total = sum(seg)
-    if total < 1e-9:
+    keep = [pts[0]]
+    for p in pts[1:]:
+        if float(np.hypot(*(p - keep[-1]))) > 1e-6:
+            keep.append(p)
+    pts = keep
+    if len(pts) < 2:
         return []
+    seg = [float(np.hypot(*(b - a))) for a, b in zip(pts[:-1], pts[1:], strict=True)]
     cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = float(cum[-1])
+    # speed limits at arc-length positions: corners, and the end
+    limits: list[tuple[float, float]] = []
+    for i in range(1, len(pts) - 1):
+        u, w = (pts[i] - pts[i - 1]) / seg[i - 1], (pts[i + 1] - pts[i]) / seg[i]
+        half_turn = math.sqrt(max(0.0, (1.0 - float(np.dot(u, w))) / 2.0))  # sin(turn / 2)
+        limits.append((float(cum[i]), 2 * accel / (2 * half_turn) if half_turn > 1e-6 else math.inf))
+    limits.append((total, end_speed))
     out: list[np.ndarray] = []
     s, v = 0.0, max(0.0, start_speed)
     while s < total - 1e-9:
-        remaining = total - s
-        v_brake = math.sqrt(end_speed**2 + 2 * accel * remaining)
-        v = min(max_speed, v + accel, v_brake)
-        v = max(v, min(end_speed, max_speed), 0.5)
+        v_allowed = min(
+            (math.sqrt(v_lim**2 + 2 * accel * (at - s)) for at, v_lim in limits if at > s + 1e-9),
+            default=end_speed,
+        )
+        v = max(min(max_speed, v + accel, v_allowed), 0.5)
         s = min(total, s + v)
         k = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
-        frac = 0.0 if seg[k] < 1e-12 else (s - cum[k]) / seg[k]
+        frac = (s - cum[k]) / seg[k]
         out.append(pts[k] + frac * (pts[k + 1] - pts[k]))
     return out

@@ -103,9 +103,7 @@ class Decoder(ABC, torch.nn.Module):
         return self.dof * self.params_per_dof(self.config, self.grid)
 
     @abstractmethod
-    def decode(
-        self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Decode ``params[B, P]`` with initial state ``y0[B, D]``, ``dy0[B, D]`` (velocity per second).
 
         Returns positions and velocities ``[B, T, D]`` at ``grid.times()``.
@@ -250,8 +248,6 @@ class EnvPlugin(ABC):
         """Per-step score; an episode's score is the max over its steps (Diffusion Policy's convention)."""
         return float(self.is_success(info))
 
-    def render_episode(
-        self, episode: Mapping[str, np.ndarray], seed: int, size: int = 256
-    ) -> Iterator[np.ndarray]:
+    def render_episode(self, episode: Mapping[str, np.ndarray], seed: int, size: int = 256) -> Iterator[np.ndarray]:
         """Frames (``[H, W, 3] uint8``) replaying a recorded episode, for ``fodmp dataset render``."""
         raise NotImplementedError(f"{type(self).__name__} cannot render recorded episodes")

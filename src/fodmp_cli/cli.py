@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -16,6 +15,7 @@ import yaml
 
 from fodmp_cli import __version__, registry
 from fodmp_cli.commands import register_all
+from fodmp_cli.commands.options import JsonFlag, RecipeArg, SetFlag
 from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.recipe import load_recipe
 
@@ -26,13 +26,6 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-
-JsonFlag = Annotated[bool, typer.Option("--json", help="print one JSON document on stdout")]
-SetFlag = Annotated[
-    list[str] | None,
-    typer.Option("--set", metavar="KEY.PATH=VALUE", help="override a recipe value (repeatable)"),
-]
-RecipeArg = Annotated[Path, typer.Argument(help="YAML recipe file", show_default=False)]
 
 
 def emit(data: Any, as_json: bool, text: str | None = None) -> None:

@@ -46,8 +46,14 @@ from fodmp_cli.recipe import Recipe
 MAX_ATTEMPTS_PER_EPISODE = 5
 _LABEL = re.compile(r"^[A-Za-z0-9_.-]+$")
 #: attributes that must match for --resume to append to a store (dotted paths into the attrs)
-_RESUME_KEYS = ("env.name", "env.config", "collect.seed", "collect.keep_failures", "collect.seed_scheme",
-                "collect.max_episode_steps")
+_RESUME_KEYS = (
+    "env.name",
+    "env.config",
+    "collect.seed",
+    "collect.keep_failures",
+    "collect.seed_scheme",
+    "collect.max_episode_steps",
+)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -76,8 +82,10 @@ class EpisodeRunner:
         self.plugin = plugin
         self.spec: EnvSpec = plugin.spec()
         trajectory = self.spec.action_mapping.trajectory
-        clashes = {"action", trajectory} & set(self.spec.record_shapes) if trajectory != "action" else (
-            {"action"} & set(self.spec.record_shapes)
+        clashes = (
+            {"action", trajectory} & set(self.spec.record_shapes)
+            if trajectory != "action"
+            else ({"action"} & set(self.spec.record_shapes))
         )
         if clashes:
             raise ValueError(f"record key(s) {sorted(clashes)} clash with the action/trajectory keys")
@@ -168,8 +176,12 @@ def _worker_main(conn: multiprocessing.connection.Connection, env_name: str, con
             except Exception as exc:
                 conn.send_bytes(episode_codec.encode({**task, **_error_fields(exc)}, {}))
                 continue
-            fields = {"attempt": result.attempt, "seed": result.seed, "success": result.success,
-                      "success_step": result.success_step}
+            fields = {
+                "attempt": result.attempt,
+                "seed": result.seed,
+                "success": result.success,
+                "success_step": result.success_step,
+            }
             conn.send_bytes(episode_codec.encode(fields, result.arrays))
         runner.close()
     except (EOFError, BrokenPipeError, ConnectionResetError):
@@ -186,7 +198,12 @@ class _InProcessPool:
     """One worker, in this process: no start-up cost, same results as a spawned worker."""
 
     def __init__(self, env_name: str, config: Mapping[str, Any]) -> None:
-        self._runner = EpisodeRunner(build_plugin(env_name, json.loads(json.dumps(config))))
+        try:
+            self._runner = EpisodeRunner(build_plugin(env_name, config))
+        except registry.PluginError:
+            raise
+        except Exception as exc:
+            raise _EpisodeFailed({"attempt": None, **_error_fields(exc)}) from exc
         self._queue: list[tuple[int, int]] = []
 
     @property
@@ -255,8 +272,12 @@ class _ProcessPool:
         except (EOFError, OSError):
             self._procs[index].join(timeout=5)
             raise _EpisodeFailed(
-                {"attempt": attempt, "seed": seed,
-                 "error": f"collect worker {index} exited with code {self._procs[index].exitcode}", "where": "?"}
+                {
+                    "attempt": attempt,
+                    "seed": seed,
+                    "error": f"collect worker {index} exited with code {self._procs[index].exitcode}",
+                    "where": "?",
+                }
             ) from None
         if "error" in fields:
             raise _EpisodeFailed({"attempt": attempt, "seed": seed, **fields})
@@ -444,6 +465,8 @@ def _check_existing(member: _Member, wanted: Mapping[str, Any], resume: bool) ->
 
 
 def _describe_failure(env_name: str, fields: Mapping[str, Any]) -> str:
+    if fields.get("attempt") is None:
+        return f"env plugin {env_name!r} failed to start: {fields.get('error')} (at {fields.get('where')})"
     return (
         f"env plugin {env_name!r} failed in attempt {fields.get('attempt')} (seed {fields.get('seed')}): "
         f"{fields.get('error')} (at {fields.get('where')})"
@@ -460,8 +483,7 @@ def _collect_member(recipe: Recipe, member: _Member, attrs: dict[str, Any], quie
         writer = ReplayBufferWriter.open_append(member.path)
         if writer.repair.anything:
             progress.log(
-                f"{member.path}: discarded an interrupted episode "
-                f"({writer.repair.discarded_rows} uncommitted rows)"
+                f"{member.path}: discarded an interrupted episode ({writer.repair.discarded_rows} uncommitted rows)"
             )
         writer.update_attrs({"collect": {**writer.attrs["collect"], "episodes": wanted}})
     else:
@@ -481,7 +503,10 @@ def _collect_member(recipe: Recipe, member: _Member, attrs: dict[str, Any], quie
         workers = min(recipe.data.workers, max_attempts - next_attempt)
         with progress:
             progress.update(completed=min(successes, wanted), status=status())
-            pool = _make_pool(recipe.env.name, member.config, workers)
+            try:
+                pool = _make_pool(recipe.env.name, member.config, workers)
+            except _EpisodeFailed as exc:
+                raise StageError(_describe_failure(recipe.env.name, exc.fields)) from None
             try:
                 while successes < wanted:
                     # Keep the workers busy, but do not start attempts that will most likely be thrown
@@ -507,13 +532,19 @@ def _collect_member(recipe: Recipe, member: _Member, attrs: dict[str, Any], quie
                     while writer.next_attempt in buffered and successes < wanted:
                         decided = buffered.pop(writer.next_attempt)
                         if decided.success or keep_failures:
-                            writer.append(
-                                decided.arrays,
-                                seed=decided.seed,
-                                success=decided.success,
-                                success_step=decided.success_step,
-                                attempt=decided.attempt,
-                            )
+                            try:
+                                writer.append(
+                                    decided.arrays,
+                                    seed=decided.seed,
+                                    success=decided.success,
+                                    success_step=decided.success_step,
+                                    attempt=decided.attempt,
+                                )
+                            except ReplayBufferError as exc:
+                                raise StageError(
+                                    f"env plugin {recipe.env.name!r} produced an episode (attempt "
+                                    f"{decided.attempt}) that {member.path} cannot store: {exc}"
+                                ) from None
                         else:
                             writer.record_dropped(decided.attempt, decided.seed)
                         if decided.success:

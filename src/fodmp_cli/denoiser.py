@@ -83,7 +83,9 @@ def build_denoiser(model_meta: dict) -> TrajectoryDenoiser:
 
     decoder_cls = registry.load_decoder(model_meta["decoder"]["name"])
     grid = TimeGrid(dt=float(model_meta["grid"]["dt"]), steps=int(model_meta["grid"]["steps"]))
-    decoder = decoder_cls(decoder_cls.Config.model_validate(model_meta["decoder"]["config"]), grid, int(model_meta["dof"]))
+    decoder = decoder_cls(
+        decoder_cls.Config.model_validate(model_meta["decoder"]["config"]), grid, int(model_meta["dof"])
+    )
     shapes = NetShapes(
         pred_steps=grid.steps,
         dof=int(model_meta["dof"]),

@@ -66,8 +66,13 @@ def sample_training_sigma(
     return torch.exp(mean + std * normal)
 
 
-def ode_step(denoise: Denoise, x: torch.Tensor, sigma: float | torch.Tensor, sigma_next: float | torch.Tensor,
-             solver: Literal["euler", "heun"]) -> torch.Tensor:
+def ode_step(
+    denoise: Denoise,
+    x: torch.Tensor,
+    sigma: float | torch.Tensor,
+    sigma_next: float | torch.Tensor,
+    solver: Literal["euler", "heun"],
+) -> torch.Tensor:
     """One probability-flow ODE step from ``sigma`` to ``sigma_next`` (scalars or per-sample ``[B]``)."""
     batch = x.shape[0]
 
@@ -86,8 +91,9 @@ def ode_step(denoise: Denoise, x: torch.Tensor, sigma: float | torch.Tensor, sig
     return x + (s_next - s).view(view) * (d + d_next) / 2
 
 
-def sample_ode(denoise: Denoise, x: torch.Tensor, sigmas: torch.Tensor,
-               solver: Literal["euler", "heun"] = "euler") -> torch.Tensor:
+def sample_ode(
+    denoise: Denoise, x: torch.Tensor, sigmas: torch.Tensor, solver: Literal["euler", "heun"] = "euler"
+) -> torch.Tensor:
     """Integrate the ODE from ``x`` at ``sigmas[0]`` through each of the descending ``sigmas``."""
     for s, s_next in zip(sigmas[:-1].tolist(), sigmas[1:].tolist(), strict=True):
         x = ode_step(denoise, x, s, s_next, solver)

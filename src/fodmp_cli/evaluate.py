@@ -124,8 +124,13 @@ def _rollouts(policy_path: str, seeds: list[int], max_steps: int | None, threads
 
 
 def evaluate(
-    target: Path, episodes: int, seed: int, workers: int = 1, max_steps: int | None = None,
-    out: Path | None = None, quiet: bool = False,
+    target: Path,
+    episodes: int,
+    seed: int,
+    workers: int = 1,
+    max_steps: int | None = None,
+    out: Path | None = None,
+    quiet: bool = False,
 ) -> dict[str, Any]:
     from fodmp_cli.progress import ProgressBar
 
@@ -169,7 +174,9 @@ def summarize(meta: dict[str, Any], results: list[dict[str, Any]], policy_path: 
     sampler = meta["sampler"]
     from fodmp_cli.diffusion import network_calls
 
-    calls = int(sampler["steps"]) if meta["kind"] == "student" else network_calls(int(sampler["steps"]), sampler["solver"])
+    calls = (
+        int(sampler["steps"]) if meta["kind"] == "student" else network_calls(int(sampler["steps"]), sampler["solver"])
+    )
     return {
         "method": meta["method"],
         "kind": meta["kind"],

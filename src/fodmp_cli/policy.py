@@ -44,7 +44,7 @@ class Policy:
         self.meta = meta
         self.kind = meta["kind"]
         self.method = meta["method"]
-        model_tensors = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+        model_tensors = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
         self.normalizer = Normalizer.from_state_tensors(tensors, ["obs", "traj"])
         if self.kind == "teacher":
             self.model = build_denoiser(meta["model"])
@@ -56,7 +56,9 @@ class Policy:
             raise UserError(f"policy kind {self.kind!r} is not known (expected teacher or student)")
         missing, unexpected = self.model.load_state_dict(model_tensors, strict=False)
         if missing or unexpected:
-            raise UserError(f"policy weights do not match the model: missing {missing[:5]}, unexpected {unexpected[:5]}")
+            raise UserError(
+                f"policy weights do not match the model: missing {missing[:5]}, unexpected {unexpected[:5]}"
+            )
         self.model.eval()
         self.obs_steps = int(meta["horizon"]["obs"])
         self.pred_steps = int(meta["horizon"]["pred"])
@@ -86,17 +88,18 @@ class Policy:
         return network_calls(int(self.sampler["steps"]), self.sampler["solver"])
 
     @torch.inference_mode()
-    def plan_batch(
-        self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def plan_batch(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``obs[B, T_obs, O]``, ``y0/dy0[B, D]`` in env units -> ``params, pos[B,T,D], vel[B,T,D]``."""
         self._check(obs, y0, dy0)
         norm = self.normalizer
         obs_n = norm.normalize("obs", torch.as_tensor(obs, dtype=torch.float32).reshape(*obs.shape[:2], -1))
         y0_n = norm.normalize("traj", torch.as_tensor(y0, dtype=torch.float32))
         dy0_n = norm.scale_rate("traj", torch.as_tensor(dy0, dtype=torch.float32))
-        params = self.model.plan_params(obs_n, y0_n, dy0_n, self.sampler, self.generator) if self.kind == "student" \
+        params = (
+            self.model.plan_params(obs_n, y0_n, dy0_n, self.sampler, self.generator)
+            if self.kind == "student"
             else self.model.sample(obs_n, y0_n, dy0_n, self._teacher_sigmas(), self.sampler["solver"], self.generator)
+        )
         pos_n, vel_n = self.model.decode(params, y0_n, dy0_n)
         pos = norm.unnormalize("traj", pos_n)
         vel = norm.unscale_rate("traj", vel_n)
@@ -107,8 +110,16 @@ class Policy:
         start = time.perf_counter()
         params, pos, vel = self.plan_batch(obs_history[None], np.asarray(y0)[None], np.asarray(dy0)[None])
         elapsed = (time.perf_counter() - start) * 1000.0
-        return Plan(params=params[0], times=self.times.copy(), pos=pos[0], vel=vel[0], y0=np.asarray(y0),
-                    dy0=np.asarray(dy0), computed_at=time.time(), compute_ms=elapsed)
+        return Plan(
+            params=params[0],
+            times=self.times.copy(),
+            pos=pos[0],
+            vel=vel[0],
+            y0=np.asarray(y0),
+            dy0=np.asarray(dy0),
+            computed_at=time.time(),
+            compute_ms=elapsed,
+        )
 
     def _teacher_sigmas(self) -> torch.Tensor:
         from fodmp_cli.diffusion import geometric_sigmas
@@ -157,7 +168,9 @@ class RecedingHorizonController:
     def reset(self, record: Mapping[str, np.ndarray]) -> None:
         first = np.asarray(record[self.obs_key], dtype=np.float64).reshape(-1)
         self.history: deque[np.ndarray] = deque([first] * self.policy.obs_steps, maxlen=self.policy.obs_steps)
-        self.y_prev, self.dy_prev = (np.asarray(a, dtype=np.float64) for a in self.plugin.measured_trajectory_state(record))
+        self.y_prev, self.dy_prev = (
+            np.asarray(a, dtype=np.float64) for a in self.plugin.measured_trajectory_state(record)
+        )
         self.plan: Plan | None = None
         self.index = 0
         self.stats = ControllerStats()
@@ -171,7 +184,9 @@ class RecedingHorizonController:
                 y0, dy0 = self.plugin.measured_trajectory_state(record)
             else:
                 y0, dy0 = self.y_prev, self.dy_prev
-            self.plan = self.policy.plan(np.stack(self.history), np.asarray(y0, np.float64), np.asarray(dy0, np.float64))
+            self.plan = self.policy.plan(
+                np.stack(self.history), np.asarray(y0, np.float64), np.asarray(dy0, np.float64)
+            )
             self.stats.plan_ms.append(self.plan.compute_ms)
             self.stats.seams.append(len(self.stats.commanded))
             self.index = 0

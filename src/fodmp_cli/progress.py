@@ -93,9 +93,7 @@ class ProgressBar:
         """Set absolute values (e.g. ``completed`` when resuming part-way)."""
         if self._progress is not None and self._task is not None:
             fields = {} if status is None else {"status": status}
-            self._progress.update(
-                self._task, completed=completed, total=total, description=description, **fields
-            )
+            self._progress.update(self._task, completed=completed, total=total, description=description, **fields)
 
     def log(self, message: str) -> None:
         """A line on stderr above the bar; printed plainly when the bar is off, dropped when quiet."""

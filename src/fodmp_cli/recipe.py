@@ -313,9 +313,7 @@ def _fields_at(model: type[BaseModel], loc: Sequence[str | int]) -> list[str]:
     return []
 
 
-def format_validation_error(
-    exc: ValidationError, model: type[BaseModel], prefix: Sequence[str] = ()
-) -> list[str]:
+def format_validation_error(exc: ValidationError, model: type[BaseModel], prefix: Sequence[str] = ()) -> list[str]:
     problems = []
     for err in exc.errors(include_url=False):
         loc = [str(p) for p in err["loc"]]
@@ -338,9 +336,7 @@ def format_validation_error(
     return problems
 
 
-def _resolve_plugin(
-    recipe: Recipe, section: Literal["env", "decoder"], kind: registry.PluginKind
-) -> PluginConfig:
+def _resolve_plugin(recipe: Recipe, section: Literal["env", "decoder"], kind: registry.PluginKind) -> PluginConfig:
     plugin_section: PluginSection = getattr(recipe, section)
     try:
         cls = registry.load(kind, plugin_section.name)

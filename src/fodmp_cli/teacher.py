@@ -44,6 +44,7 @@ class TrainingData:
     train_episodes: list[int]
     val_episodes: list[int]
     dataset_sha256: str
+    dataset_seeds: list[int]
 
 
 def load_training_data(recipe: Recipe, store_path: Path) -> TrainingData:
@@ -56,7 +57,9 @@ def load_training_data(recipe: Recipe, store_path: Path) -> TrainingData:
     stored_env = (buffer.attrs or {}).get("env", {})
     stored_name = stored_env.get("name") if isinstance(stored_env, dict) else None
     if stored_name is not None and stored_name != recipe.env.name:
-        raise UserError(f"{store_path}: dataset was collected with env {stored_name!r}, the recipe names {recipe.env.name!r}")
+        raise UserError(
+            f"{store_path}: dataset was collected with env {stored_name!r}, the recipe names {recipe.env.name!r}"
+        )
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
     spec = plugin.spec()
     try:
@@ -79,6 +82,7 @@ def load_training_data(recipe: Recipe, store_path: Path) -> TrainingData:
         train_episodes=train_idx,
         val_episodes=val_idx,
         dataset_sha256=tree_sha256(store_path),
+        dataset_seeds=[int(s) for s in buffer.episode_seeds] if buffer.episode_seeds is not None else [],
     )
 
 
@@ -90,7 +94,9 @@ class DenoisingTask:
         self.sigma_mean = sigma_mean
         self.sigma_std = sigma_std
 
-    def sample_batch(self, generator: torch.Generator, batch_size: int, device: torch.device) -> dict[str, torch.Tensor]:
+    def sample_batch(
+        self, generator: torch.Generator, batch_size: int, device: torch.device
+    ) -> dict[str, torch.Tensor]:
         index = torch.randint(len(self.data.train), (batch_size,), generator=generator)
         return {k: v.to(device) for k, v in self.data.train.select(index).items()}
 
@@ -103,7 +109,7 @@ class DenoisingTask:
         weight = _unwrap(model).precond.loss_weight(sigma).view(-1, 1, 1)
         return (weight * (denoised - traj) ** 2).mean()
 
-    def loss(self, model, batch, emas, generator):  # noqa: ANN001 - TrainTask protocol
+    def loss(self, model, batch, emas, generator):
         loss = self._loss(model, batch, generator)
         return loss, {}
 
@@ -132,12 +138,16 @@ def teacher_model_meta(recipe: Recipe, spec: EnvSpec, obs_dim: int) -> dict[str,
         "obs_steps": recipe.horizon.obs,
         "obs_dim": obs_dim,
         "network": net,
-        "precond": {"kind": "edm" if recipe.decoder.name == "chunk" else "mpd", "sigma_data": recipe.teacher.sigma_data},
+        "precond": {
+            "kind": "edm" if recipe.decoder.name == "chunk" else "mpd",
+            "sigma_data": recipe.teacher.sigma_data,
+        },
     }
 
 
-def policy_meta(recipe: Recipe, spec: EnvSpec, kind: str, model_meta: dict[str, Any], sampler: dict[str, Any],
-                extra: dict[str, Any]) -> dict[str, Any]:
+def policy_meta(
+    recipe: Recipe, spec: EnvSpec, kind: str, model_meta: dict[str, Any], sampler: dict[str, Any], extra: dict[str, Any]
+) -> dict[str, Any]:
     """Metadata that lets a policy file plan with no recipe and no run directory."""
     mapping = spec.action_mapping
     return {
@@ -147,8 +157,12 @@ def policy_meta(recipe: Recipe, spec: EnvSpec, kind: str, model_meta: dict[str, 
         "env": {"name": recipe.env.name, "config": recipe.env_config.model_dump(mode="json"), "gym_id": spec.gym_id},
         "control_dt": spec.control_dt,
         "obs_key": spec.obs_key,
-        "action_mapping": {"trajectory": mapping.trajectory, "trajectory_dim": mapping.trajectory_dim,
-                           "command": mapping.command, "initial_state": mapping.initial_state},
+        "action_mapping": {
+            "trajectory": mapping.trajectory,
+            "trajectory_dim": mapping.trajectory_dim,
+            "command": mapping.command,
+            "initial_state": mapping.initial_state,
+        },
         "horizon": recipe.horizon.model_dump(),
         "model": model_meta,
         "sampler": sampler,
@@ -191,17 +205,34 @@ def train_teacher(
     )
     task = DenoisingTask(data, cfg.train_sigma_mean, cfg.train_sigma_std)
     try:
-        result = train(model, task, settings, run_dir, resume=resume, device=device, quiet=quiet,
-                       description="train-teacher")
+        result = train(
+            model, task, settings, run_dir, resume=resume, device=device, quiet=quiet, description="train-teacher"
+        )
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if not _is_rank_zero():
         return {}
-    sampler = {"solver": cfg.sampler, "steps": cfg.sampler_steps, "sigma_min": cfg.sigma_min,
-               "sigma_max": cfg.sigma_max, "schedule": "geometric"}
-    meta = policy_meta(recipe, data.spec, "teacher", model_meta, sampler,
-                       {"dataset_sha256": data.dataset_sha256, "train_steps": result.steps,
-                        "train_seeds_note": "collect seeds derive from recipe.seed; eval seeds start at eval.seed"})
+    sampler = {
+        "solver": cfg.sampler,
+        "steps": cfg.sampler_steps,
+        "sigma_min": cfg.sigma_min,
+        "sigma_max": cfg.sigma_max,
+        "schedule": "geometric",
+    }
+    meta = policy_meta(
+        recipe,
+        data.spec,
+        "teacher",
+        model_meta,
+        sampler,
+        {
+            "dataset_sha256": data.dataset_sha256,
+            "train_steps": result.steps,
+            "dataset_seeds": data.dataset_seeds,
+            "eval_defaults": recipe.eval.model_dump(),
+            "success_definition": data.spec.metadata.get("success_definition"),
+        },
+    )
     tensors = {f"model.{k}": v for k, v in result.ema.state_dict().items()}
     tensors.update(data.normalizer.state_tensors())
     save_policy(run_dir / "policy.safetensors", tensors, meta)
@@ -221,9 +252,16 @@ def train_teacher(
         "resumed_from": result.resumed_from,
         "seconds": time.time() - started,
     }
-    atomic_write_json(run_dir / "manifest.json", manifest(recipe.resolved(), stage="train-teacher",
-                                                          dataset=str(store), dataset_sha256=data.dataset_sha256,
-                                                          summary=summary))
+    atomic_write_json(
+        run_dir / "manifest.json",
+        manifest(
+            recipe.resolved(),
+            stage="train-teacher",
+            dataset=str(store),
+            dataset_sha256=data.dataset_sha256,
+            summary=summary,
+        ),
+    )
     return summary
 
 

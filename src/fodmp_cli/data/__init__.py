@@ -2,10 +2,10 @@
 
 from fodmp_cli.data.replay_buffer import (
     STORE_FORMAT,
+    Repair,
     ReplayBuffer,
     ReplayBufferError,
     ReplayBufferWriter,
-    Repair,
 )
 from fodmp_cli.data.seeds import SEED_SCHEME, episode_seed
 

@@ -27,8 +27,9 @@ def episode_arrays(episode: Mapping[str, np.ndarray], plugin: EnvPlugin, spec: E
         )
     first = {key: np.asarray(values[0]) for key, values in episode.items()}
     init_pos, init_vel = plugin.measured_trajectory_state(first)
-    return EpisodeArrays(obs=obs, traj=traj, init_pos=np.asarray(init_pos, np.float64),
-                         init_vel=np.asarray(init_vel, np.float64))
+    return EpisodeArrays(
+        obs=obs, traj=traj, init_pos=np.asarray(init_pos, np.float64), init_vel=np.asarray(init_vel, np.float64)
+    )
 
 
 def fit_normalizer(episodes: Sequence[EpisodeArrays]) -> Normalizer:

@@ -39,8 +39,3 @@ def episode_seed(recipe_seed: int, attempt: int) -> int:
         raise ValueError(f"attempt index must be in [0, {SEED_MODULUS}), got {attempt}")
     a, b = _coefficients(recipe_seed)
     return (b + a * attempt) % SEED_MODULUS
-
-
-def episode_seeds(recipe_seed: int, start: int, stop: int) -> list[int]:
-    """Seeds of attempts ``start .. stop-1``."""
-    return [episode_seed(recipe_seed, i) for i in range(start, stop)]

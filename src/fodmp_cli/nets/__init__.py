@@ -24,12 +24,23 @@ class NetShapes:
 def build_network(kind: str, shapes: NetShapes, **sizes: int | float) -> torch.nn.Module:
     """Build the network named by ``recipe.teacher.network.kind`` with the recipe's sizes."""
     if kind == "mlp":
-        return ResidualMLP(shapes, width=int(sizes["width"]), depth=int(sizes["depth"]),
-                           sigma_embedding=int(sizes["sigma_embedding"]), dropout=float(sizes["dropout"]))
+        return ResidualMLP(
+            shapes,
+            width=int(sizes["width"]),
+            depth=int(sizes["depth"]),
+            sigma_embedding=int(sizes["sigma_embedding"]),
+            dropout=float(sizes["dropout"]),
+        )
     if kind == "transformer":
-        return TrajectoryTransformer(shapes, width=int(sizes["width"]), depth=int(sizes["depth"]),
-                                     heads=int(sizes["heads"]), ff_mult=int(sizes["ff_mult"]),
-                                     sigma_embedding=int(sizes["sigma_embedding"]), dropout=float(sizes["dropout"]))
+        return TrajectoryTransformer(
+            shapes,
+            width=int(sizes["width"]),
+            depth=int(sizes["depth"]),
+            heads=int(sizes["heads"]),
+            ff_mult=int(sizes["ff_mult"]),
+            sigma_embedding=int(sizes["sigma_embedding"]),
+            dropout=float(sizes["dropout"]),
+        )
     raise ValueError(f"unknown network kind {kind!r}; expected 'mlp' or 'transformer'")
 
 

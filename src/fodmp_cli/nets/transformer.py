@@ -30,8 +30,13 @@ class TrajectoryTransformer(nn.Module):
         self.cond_pos = nn.Parameter(torch.zeros(1, n_cond, width))
         self.traj_pos = nn.Parameter(torch.zeros(1, shapes.pred_steps, width))
         layer = nn.TransformerDecoderLayer(
-            d_model=width, nhead=heads, dim_feedforward=ff_mult * width, dropout=dropout,
-            activation="gelu", batch_first=True, norm_first=True,
+            d_model=width,
+            nhead=heads,
+            dim_feedforward=ff_mult * width,
+            dropout=dropout,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
         )
         self.decoder = nn.TransformerDecoder(layer, num_layers=depth)
         self.out_norm = nn.LayerNorm(width)
@@ -49,9 +54,10 @@ class TrajectoryTransformer(nn.Module):
                 nn.init.zeros_(module.bias)
 
     def forward(self, x: torch.Tensor, obs: torch.Tensor, state: torch.Tensor, c_noise: torch.Tensor) -> torch.Tensor:
-        cond = torch.cat(
-            [self.obs_in(obs), self.sigma(c_noise).unsqueeze(1), self.state_in(state).unsqueeze(1)], dim=1
-        ) + self.cond_pos
+        cond = (
+            torch.cat([self.obs_in(obs), self.sigma(c_noise).unsqueeze(1), self.state_in(state).unsqueeze(1)], dim=1)
+            + self.cond_pos
+        )
         tokens = self.traj_in(x) + self.traj_pos
         h = self.decoder(tokens, cond, tgt_mask=self.causal_mask)
         return self.head(self.out_norm(h[:, -1]))

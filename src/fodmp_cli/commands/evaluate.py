@@ -1,0 +1,51 @@
+"""``fodmp eval``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fodmp_cli.commands.options import JsonFlag, QuietFlag
+
+
+def eval_command(
+    target: Annotated[Path, typer.Argument(help="run directory or policy/model .safetensors file", show_default=False)],
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", min=1, help="default: the recipe's eval.episodes")
+    ] = None,
+    seed: Annotated[int | None, typer.Option("--seed", min=0, help="first episode seed; default: eval.seed")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", min=1, help="rollout processes")] = None,
+    max_steps: Annotated[int | None, typer.Option("--max-steps", min=1, help="episode length cap")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="write the report here (default RUN_DIR/eval.json)")] = None,
+    quiet: QuietFlag = False,
+    as_json: JsonFlag = False,
+) -> None:
+    """Closed-loop rollouts on seeds disjoint from training: success, score, latency, smoothness."""
+    from fodmp_cli.artifacts import read_policy_metadata
+    from fodmp_cli.cli import emit
+    from fodmp_cli.evaluate import evaluate, resolve_policy_path
+
+    defaults = read_policy_metadata(resolve_policy_path(target)).get("eval_defaults", {})
+    report = evaluate(
+        target,
+        episodes=episodes or int(defaults.get("episodes", 50)),
+        seed=seed if seed is not None else int(defaults.get("seed", 1_000_000)),
+        workers=workers or int(defaults.get("workers", 1)),
+        max_steps=max_steps or defaults.get("max_steps"),
+        out=out,
+        quiet=quiet,
+    )
+    lat = report["latency_ms"]
+    text = (
+        f"{report['method']} on {report['env']}: success {report['success_rate']:.1%} "
+        f"(95% CI {report['success_ci95'][0]:.1%}-{report['success_ci95'][1]:.1%}) over {report['episodes']} episodes, "
+        f"mean score {report['mean_score']:.3f}, plan latency p50 {lat['p50']:.2f} ms / p99 {lat['p99']:.2f} ms "
+        f"({report['network_calls_per_plan']} network calls)"
+    )
+    emit(report, as_json, text)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("eval")(eval_command)

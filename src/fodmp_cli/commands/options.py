@@ -1,0 +1,18 @@
+"""Option types shared by several stage commands, so every stage spells its flags the same way."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+RecipeArg = Annotated[Path, typer.Argument(help="YAML recipe file", show_default=False)]
+JsonFlag = Annotated[bool, typer.Option("--json", help="print one JSON document on stdout")]
+QuietFlag = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bars or log lines on stderr")]
+ResumeFlag = Annotated[bool, typer.Option("--resume", help="continue from the last complete checkpoint")]
+SetFlag = Annotated[
+    list[str] | None,
+    typer.Option("--set", metavar="KEY.PATH=VALUE", help="override a recipe value (repeatable)"),
+]
+DeviceFlag = Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N")]
