@@ -8,9 +8,12 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+# Small test models are fastest, and far steadier on a busy 2-core machine, on one intra-op thread.
+torch.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -35,7 +35,8 @@ class BSplineDecoder(LinearBasisDecoder):
 
     @classmethod
     def params_per_dof(cls, config: PluginConfig, grid: TimeGrid) -> int:
-        assert isinstance(config, BSplineConfig)
+        if not isinstance(config, BSplineConfig):
+            raise ValueError(f"{cls.__name__} needs a BSplineConfig, got {type(config).__name__}")
         return config.num_basis
 
     @property

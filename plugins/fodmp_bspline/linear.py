@@ -7,9 +7,10 @@ Per degree of freedom such a decoder computes, at every decode time ``t``,
 
 so everything that depends on neither ``w`` nor the boundary conditions is computed once, in float64,
 when the decoder is built. ``decode`` is then one concatenation and two matrix products: the per-DoF
-maps are expanded into block matrices over all DoFs, which measured faster on CPU than a batched
-per-DoF product followed by a transpose, at batch 1 and at batch 256 (the block matrix wastes
-``dof``-fold flops on zeros but avoids the transpose copies; see benchmarks/decoders.py).
+maps are expanded into block matrices over all DoFs. That wastes ``dof``-fold flops on zeros but needs
+no transposes; measured here (7 DoF, float32, one thread) it took ~7-12 us at batch 1 where a batched
+per-DoF product took ~15-20 us, and at batch 256 it was as fast at 16 steps and ~1.5x slower at 100
+steps (~460 vs ~300 us). Batch-1 latency is what a robot waits for, so the block form it is.
 
 This file is identical in ``fodmp_prodmp`` and ``fodmp_bspline``: plugins may not import each other.
 """
@@ -40,9 +41,7 @@ class LinearTrajectoryBasis:
         """The same coefficients in the dtype and on the device of ``like``."""
         return LinearTrajectoryBasis(*(getattr(self, f).to(like) for f in self.__dataclass_fields__))
 
-    def apply(
-        self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def apply(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``params[B, D*K]`` (DoF-major), ``y0, dy0 [B, D]`` -> ``pos, vel [B, T, D]``."""
         weights = params.reshape(params.shape[0], y0.shape[1], -1)
         y0, dy0 = y0[:, None, :], dy0[:, None, :]
@@ -74,6 +73,18 @@ def as_decode_times(times: torch.Tensor | Sequence[float]) -> torch.Tensor:
     if not torch.isfinite(times).all() or (times < 0).any():
         raise ValueError(f"times must be finite and >= 0 (seconds since the plan start), got {times.tolist()}")
     return times
+
+
+def cast_basis(master: torch.Tensor, dtype: torch.dtype, device: torch.device | str = "cpu") -> torch.Tensor:
+    """``master`` in ``dtype`` on ``device``, with values that would be subnormal there set to zero.
+
+    Far from their centres the bases hold values like 1e-40 that are subnormal in float32, and x86 CPUs
+    multiply subnormals up to a hundred times slower: a few of them made a whole decode 50x slower.
+    Zeroing them changes a decoded value by at most ``finfo(dtype).tiny`` per parameter.
+    """
+    value = master.to(dtype=dtype)
+    value = torch.where(value.abs() < torch.finfo(dtype).tiny, torch.zeros_like(value), value)
+    return value.to(device=device)
 
 
 class LinearBasisDecoder(Decoder):
@@ -108,7 +119,7 @@ class LinearBasisDecoder(Decoder):
         self._float64_masters = masters
         self._converted: dict[tuple[torch.dtype, torch.device], dict[str, torch.Tensor]] = {}
         for name, value in masters.items():
-            self.register_buffer(name, value.to(torch.get_default_dtype()), persistent=False)
+            self.register_buffer(name, cast_basis(value, torch.get_default_dtype()), persistent=False)
 
     @abstractmethod
     def basis_at(self, times: torch.Tensor) -> LinearTrajectoryBasis:
@@ -118,7 +129,7 @@ class LinearBasisDecoder(Decoder):
         super()._apply(fn, recurse)
         for name, master in self._float64_masters.items():
             moved = getattr(self, name)
-            setattr(self, name, master.to(device=moved.device, dtype=moved.dtype))
+            setattr(self, name, cast_basis(master, moved.dtype, moved.device))
         self._converted.clear()
         return self
 
@@ -127,7 +138,7 @@ class LinearBasisDecoder(Decoder):
             return {name: getattr(self, name) for name in self._BUFFER_NAMES}
         key = (ref.dtype, ref.device)
         if key not in self._converted:
-            self._converted[key] = {n: m.to(device=ref.device, dtype=ref.dtype) for n, m in self._float64_masters.items()}
+            self._converted[key] = {n: cast_basis(m, ref.dtype, ref.device) for n, m in self._float64_masters.items()}
         return self._converted[key]
 
     @staticmethod
@@ -135,9 +146,7 @@ class LinearBasisDecoder(Decoder):
         if not tensor.is_floating_point():
             raise ValueError(f"{label} must be a floating-point tensor, got {tensor.dtype}")
 
-    def decode(
-        self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         self.check_inputs(params, y0, dy0)
         self._require_floating("params", params)
         buffers = self._buffers_like(params)

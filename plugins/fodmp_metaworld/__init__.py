@@ -7,6 +7,7 @@ holds the exact conversion from and to MetaWorld's delta actions. See README.md 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator, Mapping
 from typing import Any, Literal
 
@@ -21,7 +22,7 @@ from fodmp_metaworld.mapping import COMMAND_DIM, DeltaPositionMapping
 from fodmp_metaworld.sim import package_versions, task_constants
 from fodmp_metaworld.tasks import SUITES, validate_camera, validate_task
 
-__all__ = ["GYM_ID", "SUITES", "MetaWorldConfig", "MetaWorldExpert", "MetaWorldPlugin"]
+__all__ = ["GYM_ID", "RECORD_SHAPES", "SUITES", "MetaWorldConfig", "MetaWorldExpert", "MetaWorldPlugin"]
 
 register_gym_env()
 
@@ -104,6 +105,7 @@ class MetaWorldPlugin(EnvPlugin):
             )
         return self.config.task
 
+    @functools.cached_property
     def _mapping(self) -> DeltaPositionMapping:
         return DeltaPositionMapping.from_constants(task_constants(self.task))
 
@@ -186,14 +188,14 @@ class MetaWorldPlugin(EnvPlugin):
 
     def trajectory_target(self, record: StepRecord, action: np.ndarray) -> np.ndarray:
         """The command ``action`` sets: ``clip(mocap + clip(a[:3]) * action_scale)`` and ``clip(a[3])``."""
-        return self._mapping().target(_command(record), action).astype(np.float32)
+        return self._mapping.target(_command(record), action).astype(np.float32)
 
     def action_from_plan(self, pos: np.ndarray, vel: np.ndarray, record: StepRecord) -> np.ndarray:
         """Delta ``(pos[:3] - mocap) / action_scale`` clipped to [-1, 1], gripper ``pos[3]`` clipped.
 
         ``vel`` is not needed: MetaWorld is position commanded and the next plan point is one step ahead.
         """
-        return self._mapping().action(_command(record), pos)
+        return self._mapping.action(_command(record), pos)
 
     def measured_trajectory_state(self, record: StepRecord) -> tuple[np.ndarray, np.ndarray]:
         """The command in force and its rate, read from the simulator (see README: why not the hand)."""

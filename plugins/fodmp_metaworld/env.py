@@ -13,16 +13,16 @@ This wrapper takes over the choice:
   ``mt1_seed``) with a generator seeded by ``s``: the MT1 benchmark protocol, made reproducible.
 
 Either way the episode depends only on ``s`` (and ``mt1_seed``), never on the episodes before it.
-``reset()`` without a seed continues the stream of the last seed (gymnasium's convention).
+``reset()`` without a seed continues the stream of the last seed, or starts from fresh entropy on a
+new env (gymnasium's convention): reproducible runs pass seeds.
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import gymnasium
 import numpy as np
-from gymnasium.utils import seeding
 
 from fodmp_metaworld.sim import RandomTaskSelectWrapper
 from fodmp_metaworld.tasks import validate_camera, validate_task
@@ -36,7 +36,7 @@ def register_gym_env() -> None:
     if GYM_ID not in gymnasium.registry:
         gymnasium.register(
             id=GYM_ID,
-            entry_point="fodmp_metaworld.env:make_metaworld_env",
+            entry_point="fodmp_metaworld.env:MetaWorldEnv",
             max_episode_steps=500,  # MetaWorld's horizon; gymnasium.make(max_episode_steps=N) shortens it
             # the passive checker would warn on every make about MetaWorld's degenerate goal bounds;
             # the tests run gymnasium's full check_env on this id instead
@@ -44,89 +44,93 @@ def register_gym_env() -> None:
         )
 
 
-def make_metaworld_env(
-    task: str,
-    goals: GoalMode = "per_seed",
-    mt1_seed: int = 0,
-    terminate_on_success: bool = True,
-    render_mode: str | None = None,
-    render_size: int = 128,
-    camera_name: str = "corner",
-) -> gymnasium.Env:
-    """Entry point of ``fodmp/MetaWorld-v0`` (also usable directly)."""
-    validate_task(task)
-    validate_camera(task, camera_name)
-    if goals not in ("per_seed", "mt1"):
-        raise ValueError(f"goals must be 'per_seed' or 'mt1', got {goals!r}")
-    inner = gymnasium.make(
-        "Meta-World/MT1",
-        env_name=task,
-        seed=mt1_seed,
-        terminate_on_success=terminate_on_success,
-        render_mode=render_mode,
-        camera_name=camera_name,
-        width=render_size,
-        height=render_size,
-        disable_env_checker=True,
-    )
-    return SeededMetaWorld(inner, goals=goals, camera_name=camera_name)
+class MetaWorldEnv(gymnasium.Env):
+    """Entry point of ``fodmp/MetaWorld-v0``: one MT1 task with seeded episodes.
 
-
-class SeededMetaWorld(gymnasium.Wrapper):
-    """Deterministic per-seed episodes; ``info`` gains ``is_success``, ``ee_command`` and ``ee_command_vel``.
-
-    ``info["ee_command"]`` is the command in force, ``(mocap_pos, gripper ctrl)``: the point in decoder
-    space that the next action moves (see :mod:`fodmp_metaworld.mapping`). ``info["ee_command_vel"]`` is
-    its change over the last step divided by the control period (zero right after reset).
+    ``info`` gains ``is_success`` (from MetaWorld's ``success``), ``ee_command`` (the command in force,
+    ``(mocap_pos, gripper ctrl)``: the point in decoder space that the next action moves, see
+    :mod:`fodmp_metaworld.mapping`) and ``ee_command_vel`` (its change over the last step per second,
+    zero right after reset). The MT1 env is held, not wrapped, so ``env.spec.make()`` recreates this env
+    exactly; the simulator itself is ``env.unwrapped.sawyer``.
     """
 
-    def __init__(self, env: gymnasium.Env, goals: GoalMode, camera_name: str) -> None:
-        super().__init__(env)
+    # as SawyerXYZEnv declares them (80 fps = 1 / (5 substeps x 2.5 ms))
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 80}
+
+    def __init__(
+        self,
+        task: str,
+        goals: GoalMode = "per_seed",
+        mt1_seed: int = 0,
+        terminate_on_success: bool = True,
+        render_mode: str | None = None,
+        render_size: int = 128,
+        camera_name: str = "corner",
+    ) -> None:
+        validate_task(task)
+        validate_camera(task, camera_name)
+        if goals not in ("per_seed", "mt1"):
+            raise ValueError(f"goals must be 'per_seed' or 'mt1', got {goals!r}")
+        self.task = task
         self._goals = goals
-        self._sampler = _find_task_sampler(env)
-        self._sampler.toggle_sample_tasks_on_reset(False)  # this wrapper chooses the goal itself
-        self._tasks = list(self._sampler.tasks)
-        base = env.unwrapped
-        # set_task also switches the goal into the observation (MT1 is fully observable)
-        base.set_task(self._tasks[0])
+        self._mt1 = gymnasium.make(
+            "Meta-World/MT1",
+            env_name=task,
+            seed=mt1_seed,
+            terminate_on_success=terminate_on_success,
+            render_mode=render_mode,
+            camera_name=camera_name,
+            width=render_size,
+            height=render_size,
+            disable_env_checker=True,
+        )
+        sampler = _find_task_sampler(self._mt1)
+        sampler.toggle_sample_tasks_on_reset(False)  # reset() below chooses the goal itself
+        self._tasks = list(sampler.tasks)
+        self.sawyer = self._mt1.unwrapped
+        # set_task also puts the goal into the observation (MT1 is fully observable)
+        self.sawyer.set_task(self._tasks[0])
         if goals == "per_seed":
-            base._freeze_rand_vec = False
-            base.seeded_rand_vec = True  # draw from base.np_random, which reset(seed) reseeds below
-        # MetaWorld's own observation_space has wrong goal bounds; sawyer_observation_space is what
-        # step() clips observations to
-        self.observation_space = base.sawyer_observation_space
-        self.action_space = base.action_space
-        self._dt = float(base.dt)
+            self.sawyer._freeze_rand_vec = False
+            self.sawyer.seeded_rand_vec = True  # draw from sawyer.np_random, which reset() replaces
+        # MetaWorld's observation_space has wrong goal bounds; step() clips to sawyer_observation_space
+        self.observation_space = self.sawyer.sawyer_observation_space
+        self.action_space = self.sawyer.action_space
+        self.render_mode = render_mode
+        self._dt = float(self.sawyer.dt)
         self._previous_command: np.ndarray | None = None
         self._upside_down = False
-        if env.render_mode is not None:
-            self._upside_down = _configure_cheap_rendering(base, camera_name)
+        if render_mode is not None:
+            self._upside_down = _configure_cheap_rendering(self.sawyer, camera_name)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        base = self.env.unwrapped
-        if seed is not None:
-            base.np_random, _ = seeding.np_random(seed)
+        super().reset(seed=seed)
+        # one generator for this env and the simulator: it draws the goal (per_seed) or picks it (mt1)
+        self.sawyer.np_random = self.np_random
         if self._goals == "mt1":
-            base.set_task(self._tasks[int(base.np_random.integers(len(self._tasks)))])
-        obs, info = self.env.reset(seed=seed, options=options)  # MetaWorld ignores this seed
+            self.sawyer.set_task(self._tasks[int(self.np_random.integers(len(self._tasks)))])
+        obs, info = self._mt1.reset(options=options)
         self._previous_command = None
         return obs, self._augment(info)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs, reward, terminated, truncated, info = self._mt1.step(action)
         return obs, float(reward), bool(terminated), bool(truncated), self._augment(info)
 
     def render(self) -> Any:
-        frame = self.env.render()
+        frame = self._mt1.render()
         if self._upside_down and isinstance(frame, np.ndarray):
             frame = np.ascontiguousarray(frame[::-1, ::-1])
         return frame
 
+    def close(self) -> None:
+        self._mt1.close()
+
     def _augment(self, info: dict[str, Any]) -> dict[str, Any]:
-        base = self.env.unwrapped
-        command = np.concatenate([base.data.mocap_pos[0], np.clip(base.data.ctrl[:1], -1.0, 1.0)])
+        data = self.sawyer.data
+        command = np.concatenate([data.mocap_pos[0], np.clip(data.ctrl[:1], -1.0, 1.0)])
         previous = command if self._previous_command is None else self._previous_command
         self._previous_command = command
         out = dict(info)

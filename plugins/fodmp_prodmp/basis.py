@@ -104,7 +104,7 @@ def _exact_forcing_integrals(s: torch.Tensor, config: ProDMPConfig) -> tuple[tor
     starts, ends = refined[:-1], refined[1:]
     widths = ends - starts
     nodes = starts[:, None] + widths[:, None] * _GAUSS_U  # [M, Q]
-    f = forcing_basis(nodes.reshape(-1), config).reshape(*nodes.shape, -1)  # [M, Q, B]
+    f = forcing_basis(nodes.reshape(-1), config).reshape(*nodes.shape, config.num_basis)  # [M, Q, B]
     lag = ends[:, None] - nodes
     kernel = widths[:, None] * _GAUSS_W * torch.exp(-0.5 * alpha * lag)
     panel_i1 = torch.einsum("mq,mqb->mb", kernel, f).numpy()

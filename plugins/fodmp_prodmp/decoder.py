@@ -34,7 +34,8 @@ class ProDMPDecoder(LinearBasisDecoder):
 
     @classmethod
     def params_per_dof(cls, config: PluginConfig, grid: TimeGrid) -> int:
-        assert isinstance(config, ProDMPConfig)
+        if not isinstance(config, ProDMPConfig):
+            raise ValueError(f"{cls.__name__} needs a ProDMPConfig, got {type(config).__name__}")
         return config.num_basis + 1
 
     @property
@@ -55,10 +56,8 @@ class ProDMPDecoder(LinearBasisDecoder):
     def basis_at(self, times: torch.Tensor) -> LinearTrajectoryBasis:
         cfg, tau = self.config, self.tau
         phases = torch.cat([torch.zeros(1, dtype=torch.float64), times / tau])  # row 0: t0 = 0
-        if cfg.integration == "exact":
-            values = exact_phase_basis(phases, cfg)
-        else:
-            values = table_phase_basis(phases, cfg, tau)
+        exact = cfg.integration == "exact"
+        values = exact_phase_basis(phases, cfg) if exact else table_phase_basis(phases, cfg, tau)
         start, at = values.rows(torch.tensor([0])), values.rows(torch.arange(1, phases.numel()))
 
         # Coefficients of the boundary conditions (mp-pytorch's xi_1, xi_2 and their d/ds).

@@ -25,6 +25,7 @@ sampled, for varied demonstrations) comes from an RNG seeded with the episode se
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -37,9 +38,10 @@ from fodmp_pusht import geometry
 from fodmp_pusht.paths import (
     CLEARANCE,
     NODE_OFFSET,
-    R,
     PathPlanner,
+    R,
     closest_block_point,
+    corner_speed,
     distance_to_block,
     targets_along,
 )
@@ -101,7 +103,6 @@ class ExpertSettings:
 @dataclass
 class _Plan:
     targets: list[np.ndarray]
-    error_after: float
     value: float
 
 
@@ -141,7 +142,8 @@ class PushTExpert(Expert):
             return np.clip(self._last_target, 0.0, geometry.WORKSPACE)
         if not self._queue:
             plan = self._plan(sim)
-            self._queue = list(plan.targets) if plan is not None else [sim.agent_pos]
+            # no push helps (rare): hold the last target for a step and look again from there
+            self._queue = list(plan.targets) if plan is not None else [self._last_target]
         target = np.clip(self._queue.pop(0), 0.0, geometry.WORKSPACE)
         self._last_target = target
         return target
@@ -159,15 +161,16 @@ class PushTExpert(Expert):
         # commanded trajectory has no jump back at the seam between two plans; plans end on a held target
         origin = self._last_target if self._last_target is not None else agent
         start, start_path = self._start(planner, origin)
-        start_speed = 0.0
 
         points, normals = _contact_samples(s.contact_spacing, float(self._rng.uniform()))
         screened: list[tuple[float, int, int]] = []
+        routes: dict[int, list[np.ndarray]] = {}
         for idx, (c, n) in enumerate(zip(points, normals, strict=True)):
             pre = c + n * (R + _PRE_CONTACT_GAP)
             route = self._route(planner, start, start_path, c, n)
             if route is None:
                 continue
+            routes[idx] = route[0]
             travel_steps = route[1] / s.travel_speed + 2.0
             pre_world = planner.world([pre])[0]
             push_dir = planner.world([-n])[0] - planner.world([np.zeros(2)])[0]
@@ -189,19 +192,17 @@ class PushTExpert(Expert):
         best: _Plan | None = None
         state0 = np.array([agent[0], agent[1], pose[0], pose[1], pose[2]])
         for idx, k in chosen_contacts:
-            c, n = points[idx], normals[idx]
-            route = self._route(planner, start, start_path, c, n)
-            assert route is not None
             for tilt in (0.0, -s.tilt, s.tilt):
                 for steps in sorted({k, max(1, k // 2)}):
-                    targets = self._targets(planner, route[0], c, n, tilt, push_speed, steps, start_speed)
+                    # plans start from a held target, so travel starts from rest
+                    targets = self._targets(planner, routes[idx], normals[idx], tilt, push_speed, steps, 0.0)
                     sim_try = PushTSim.from_state(state0, agent_vel)
                     for t in targets:
                         sim_try.step(t)
                     e = max(pose_error(sim_try.block_pose), 0.05)
                     value = math.log(error0 / e) / (len(targets) + _STEP_OVERHEAD)
                     if best is None or value > best.value:
-                        best = _Plan(targets, e, value)
+                        best = _Plan(targets, value)
         if best is None or best.value <= 0.0:
             return None
         return best
@@ -240,38 +241,47 @@ class PushTExpert(Expert):
             return None
         path, length = found
         head = start_path[:-1]
-        lead = sum(float(np.hypot(*(b - a))) for a, b in zip(start_path[:-1], start_path[1:], strict=True))
+        lead = sum(float(np.hypot(*(b - a))) for a, b in itertools.pairwise(start_path))
         return [*head, *path, pre], lead + length + float(np.hypot(*(entry - pre)))
 
     def _targets(
         self,
         planner: PathPlanner,
         route_local: list[np.ndarray],
-        c: np.ndarray,
         n: np.ndarray,
         tilt: float,
         push_speed: float,
         push_steps: int,
         start_speed: float,
     ) -> list[np.ndarray]:
+        """World targets: travel along ``route_local`` to the pre-contact point, then the push stroke
+        along the inward normal ``-n`` tilted by ``tilt``, then one held step."""
         s = self.settings
-        route = planner.world(route_local)
-        travel = targets_along(route, start_speed, s.travel_speed, push_speed, s.accel)
+        # clip before timing the path, so a detour past the table's edge slows down instead of the clipped
+        # targets stopping dead (the rollout that scores the plan sees any contact the clipping causes)
+        route = [np.clip(p, 0.0, geometry.WORKSPACE) for p in planner.world(route_local)]
         ct, st = math.cos(tilt), math.sin(tilt)
         inward = -n
         direction_local = np.array([ct * inward[0] - st * inward[1], st * inward[0] + ct * inward[1]])
         direction = planner.world([direction_local])[0] - planner.world([np.zeros(2)])[0]
         pre = route[-1]
-        push = [pre + direction * push_speed * (i + 1) for i in range(push_steps)]
+        # the run-in turns into the push direction at the pre-contact point: take that corner slowly too
+        arrive = route[-1] - route[-2]
+        arrive_len = float(np.hypot(*arrive))
+        cos_turn = float(np.dot(arrive, direction)) / arrive_len if arrive_len > 1e-9 else 1.0
+        sin_half = math.sqrt(max(0.0, (1.0 - cos_turn) / 2.0))
+        entry_speed = min(push_speed, corner_speed(sin_half, s.accel))
+        travel = targets_along(route, start_speed, s.travel_speed, entry_speed, s.accel)
+        push_end = pre + direction * push_speed * push_steps
+        push = targets_along([pre, push_end], entry_speed, push_speed, push_speed, s.accel)
         return [*travel, *push, *([push[-1]] * _HOLD_STEPS)]
 
 
 def _clear_of_block(p: np.ndarray, q: np.ndarray) -> bool:
-    """Whether the agent's centre can slide from p to q (local frame) without sinking into the block."""
-    for t in np.linspace(0.0, 1.0, 6):
-        if distance_to_block(p + t * (q - p)) < R - 0.5:
-            return False
-    return True
+    """Whether the agent's centre can move from p to q (local frame) without sinking into the block
+    (deeper than it already is at p: a push's last target lies a little inside the agent's radius)."""
+    floor = min(R - 0.5, distance_to_block(p) - 1e-6)
+    return all(distance_to_block(p + t * (q - p)) >= floor for t in np.linspace(0.0, 1.0, 6)[1:])
 
 
 def _simulate_push(

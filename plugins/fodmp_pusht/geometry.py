@@ -17,9 +17,7 @@ SCALE = 30.0
 #: the bar (120 x 30, y in [0, 30]) and the stem (30 x 90, y in [30, 120]) in the block's local frame,
 #: vertex order as in Diffusion Policy's ``add_tee``
 BAR_VERTICES = np.array([(-2 * SCALE, SCALE), (2 * SCALE, SCALE), (2 * SCALE, 0.0), (-2 * SCALE, 0.0)])
-STEM_VERTICES = np.array(
-    [(-SCALE / 2, SCALE), (-SCALE / 2, 4 * SCALE), (SCALE / 2, 4 * SCALE), (SCALE / 2, SCALE)]
-)
+STEM_VERTICES = np.array([(-SCALE / 2, SCALE), (-SCALE / 2, 4 * SCALE), (SCALE / 2, 4 * SCALE), (SCALE / 2, SCALE)])
 #: the eight corners of the T's outline, counter-clockwise in image coordinates
 OUTLINE = np.array(
     [
@@ -53,12 +51,16 @@ def rotation(angle: float) -> np.ndarray:
 def to_world(pose: np.ndarray, local_points: np.ndarray) -> np.ndarray:
     """Local block-frame points ``[N, 2]`` placed at ``pose = (x, y, angle)``."""
     pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (3,):
+        raise ValueError(f"a block pose is (x, y, angle), got shape {pose.shape}")
     return local_points @ rotation(pose[2]).T + pose[:2]
 
 
 def to_local(pose: np.ndarray, world_points: np.ndarray) -> np.ndarray:
     """Inverse of :func:`to_world`."""
     pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (3,):
+        raise ValueError(f"a block pose is (x, y, angle), got shape {pose.shape}")
     return (np.asarray(world_points, dtype=np.float64) - pose[:2]) @ rotation(pose[2])
 
 

@@ -8,6 +8,7 @@ a small visibility graph whose nodes sit just outside the inflated boxes' corner
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -115,10 +116,9 @@ class PathPlanner:
         if self.visible(start, goal):
             return [start, goal], float(np.hypot(*(goal - start)))
         n = len(self.nodes)
-        goal_links = [(i, float(np.hypot(*(self.nodes[i] - goal)))) for i in range(n) if self.visible(self.nodes[i], goal)]
-        if not goal_links:
+        goal_cost = {i: float(np.hypot(*(self.nodes[i] - goal))) for i in range(n) if self.visible(self.nodes[i], goal)}
+        if not goal_cost:
             return None
-        goal_cost = dict(goal_links)
         dist = [math.inf] * n
         prev: list[int | None] = [None] * n
         heap: list[tuple[float, int]] = []
@@ -146,6 +146,26 @@ class PathPlanner:
         return [start, *[self.nodes[i] for i in reversed(chain)], goal], best
 
 
+def corner_speed(sin_half_turn: float, accel: float) -> float:
+    """Top speed through a corner turning by ``2 asin(sin_half_turn)``: the turn alone changes the
+    velocity by ``2 v sin(turn / 2) <= accel``, leaving ``accel`` for the change of speed after it."""
+    return accel / (2 * sin_half_turn) if sin_half_turn > 1e-6 else math.inf
+
+
+def _braking_speed(ahead: float, v_lim: float, accel: float) -> float:
+    """Top step length ``ahead`` px before a limit ``v_lim``, braking by ``accel`` per step.
+
+    Counted in whole steps: the steps ending at the limit are ``v_lim, v_lim + a, v_lim + 2a, ...``
+    (latest first) and cover ``(k + 1) v_lim + a k (k + 1) / 2`` px, so the current step may be
+    ``v_lim + k a`` for the largest ``k`` whose braking distance fits in ``ahead``.
+    """
+    if math.isinf(v_lim):
+        return math.inf
+    b = v_lim + accel / 2
+    k = (-b + math.sqrt(b * b + 2 * accel * (ahead - v_lim))) / accel if ahead > v_lim else 0.0
+    return v_lim + accel * math.floor(k)
+
+
 def targets_along(
     waypoints: Sequence[np.ndarray],
     start_speed: float,
@@ -156,8 +176,8 @@ def targets_along(
     """Per-step targets along a world-frame polyline.
 
     Speed (px/step) ramps up by at most ``accel`` per step to ``max_speed`` and down to ``end_speed`` at
-    the end; at each corner it is capped so the velocity's change there stays within ``2 * accel``
-    (a sharp turn is taken slowly). The last target is the last waypoint.
+    the end; at each corner it is capped by :func:`corner_speed`, so no step's velocity differs from the
+    previous one by more than ``2 * accel`` (a sharp turn is taken slowly). The last target is the last waypoint.
     """
     pts = [np.asarray(p, dtype=np.float64) for p in waypoints]
     keep = [pts[0]]
@@ -167,7 +187,7 @@ def targets_along(
     pts = keep
     if len(pts) < 2:
         return []
-    seg = [float(np.hypot(*(b - a))) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+    seg = [float(np.hypot(*(b - a))) for a, b in itertools.pairwise(pts)]
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     total = float(cum[-1])
     # speed limits at arc-length positions: corners, and the end
@@ -175,16 +195,18 @@ def targets_along(
     for i in range(1, len(pts) - 1):
         u, w = (pts[i] - pts[i - 1]) / seg[i - 1], (pts[i + 1] - pts[i]) / seg[i]
         half_turn = math.sqrt(max(0.0, (1.0 - float(np.dot(u, w))) / 2.0))  # sin(turn / 2)
-        limits.append((float(cum[i]), 2 * accel / (2 * half_turn) if half_turn > 1e-6 else math.inf))
+        limits.append((float(cum[i]), corner_speed(half_turn, accel)))
     limits.append((total, end_speed))
     out: list[np.ndarray] = []
     s, v = 0.0, max(0.0, start_speed)
     while s < total - 1e-9:
-        v_allowed = min(
-            (math.sqrt(v_lim**2 + 2 * accel * (at - s)) for at, v_lim in limits if at > s + 1e-9),
-            default=end_speed,
-        )
-        v = max(min(max_speed, v + accel, v_allowed), 0.5)
+        v = min(max_speed, v + accel)
+        for at, v_lim in limits:
+            ahead = at - s
+            if ahead <= 1e-9:
+                continue
+            v = min(v, _braking_speed(ahead, v_lim, accel))
+        v = max(v, 0.5)
         s = min(total, s + v)
         k = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
         frac = (s - cum[k]) / seg[k]

@@ -44,9 +44,7 @@ class PushTSim:
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
         self.space.damping = 0.0
-        self.space.add(
-            *[pymunk.Segment(self.space.static_body, a, b, WALL_RADIUS) for a, b in WALLS]
-        )
+        self.space.add(*[pymunk.Segment(self.space.static_body, a, b, WALL_RADIUS) for a, b in WALLS])
         self.agent = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         self.agent.position = geometry.AGENT_START
         self.space.add(self.agent, pymunk.Circle(self.agent, geometry.AGENT_RADIUS))

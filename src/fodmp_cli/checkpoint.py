@@ -88,6 +88,9 @@ class CheckpointStore:
         """Whether anything checkpoint-like is here (a pointer or a step file, complete or not)."""
         return (self.directory / POINTER).exists() or any(True for _ in self._step_files())
 
+    def meta_path(self, step: int) -> Path:
+        return self.directory / f"{_stem(step)}.json"
+
     def steps_with_meta(self) -> list[int]:
         return sorted({step for step, path in self._step_files() if path.suffix == ".json"})
 
@@ -105,7 +108,7 @@ class CheckpointStore:
             "tensors_sha256": hashlib.sha256(blob).hexdigest(),
             "tensors_bytes": len(blob),
         }
-        meta_path = self.directory / f"{stem}.json"
+        meta_path = self.meta_path(step)
         # Compact: the RNG states are long integer lists that an indented dump would spread over
         # thousands of lines.
         atomic_write_bytes(meta_path, json.dumps(full_meta, separators=(",", ":")).encode())
@@ -137,7 +140,7 @@ class CheckpointStore:
     # -- reading ------------------------------------------------------------------------------------------
     def load(self, step: int) -> Checkpoint:
         """The checkpoint of ``step``, verified; CheckpointError when it is missing, torn or corrupt."""
-        meta_path = self.directory / f"{_stem(step)}.json"
+        meta_path = self.meta_path(step)
         try:
             meta = json.loads(meta_path.read_text())
         except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:

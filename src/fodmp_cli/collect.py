@@ -7,36 +7,30 @@ dropped. Collection stops once ``data.episodes`` successful episodes are stored,
 ``5 * data.episodes`` attempts. Deciding in attempt order is what makes the dataset independent of the
 worker count and lets ``--resume`` continue the same sequence after a crash.
 
-Workers are fresh interpreters (multiprocessing's ``spawn`` context: forking a parent that has
-imported torch, mujoco or an OpenGL context is unsafe). They rebuild the plugin from its name and its
-JSON config, and send finished episodes back as bytes in the pickle-free
-:mod:`fodmp_cli.data.episode_codec` format.
+Episodes are rolled out by :mod:`fodmp_cli.data.rollout` in the pools of
+:mod:`fodmp_cli.data.collect_pool` (spawned worker processes that rebuild the plugin from its name and
+JSON config); this module decides, stores and reports.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing
-import multiprocessing.connection
 import platform
 import re
-import signal
 import time
-import traceback
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from fodmp_cli import __version__, registry
-from fodmp_cli.api import EnvPlugin, EnvSpec, PluginConfig
-from fodmp_cli.data import episode_codec
+from fodmp_cli.api import EnvSpec, PluginConfig
+from fodmp_cli.data.collect_pool import EpisodeFailed, InProcessPool, ProcessPool, make_pool
 from fodmp_cli.data.replay_buffer import ReplayBuffer, ReplayBufferError, ReplayBufferWriter
+from fodmp_cli.data.rollout import EpisodeResult
 from fodmp_cli.data.seeds import SEED_SCHEME, episode_seed
 from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.progress import ProgressBar
@@ -54,256 +48,6 @@ _RESUME_KEYS = (
     "collect.seed_scheme",
     "collect.max_episode_steps",
 )
-
-
-# --------------------------------------------------------------------------------------------------
-# One episode
-# --------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class EpisodeResult:
-    attempt: int
-    seed: int
-    success: bool
-    #: index of the first step after which ``plugin.is_success(info)`` held; -1 if never
-    success_step: int
-    arrays: dict[str, np.ndarray] = field(default_factory=dict)
-
-    @property
-    def steps(self) -> int:
-        return len(self.arrays["action"])
-
-
-class EpisodeRunner:
-    """Owns one plugin's env and expert and rolls out seeded episodes with them."""
-
-    def __init__(self, plugin: EnvPlugin) -> None:
-        self.plugin = plugin
-        self.spec: EnvSpec = plugin.spec()
-        trajectory = self.spec.action_mapping.trajectory
-        clashes = (
-            {"action", trajectory} & set(self.spec.record_shapes)
-            if trajectory != "action"
-            else ({"action"} & set(self.spec.record_shapes))
-        )
-        if clashes:
-            raise ValueError(f"record key(s) {sorted(clashes)} clash with the action/trajectory keys")
-        self.env = plugin.make_env()
-        self.expert = plugin.make_expert()
-
-    def _check_shape(self, what: str, value: np.ndarray, expected: tuple[int, ...]) -> None:
-        if value.shape != expected:
-            raise ValueError(f"{type(self.plugin).__name__}: {what} has shape {value.shape}, spec says {expected}")
-
-    def run(self, attempt: int, seed: int) -> EpisodeResult:
-        spec, plugin = self.spec, self.plugin
-        trajectory = spec.action_mapping.trajectory
-        columns: dict[str, list[np.ndarray]] = {key: [] for key in spec.record_shapes}
-        actions: list[np.ndarray] = []
-        targets: list[np.ndarray] = []
-        success_step = -1
-        obs, info = self.env.reset(seed=seed)
-        self.expert.reset(self.env, seed)
-        for step in range(spec.max_episode_steps):
-            record = plugin.record(obs, info)
-            if set(record) != set(spec.record_shapes):
-                raise ValueError(
-                    f"{type(plugin).__name__}.record() returned keys {sorted(record)}, "
-                    f"spec.record_shapes has {sorted(spec.record_shapes)}"
-                )
-            for key, value in record.items():
-                array = np.array(value, copy=True)  # envs may hand out views of buffers they reuse
-                self._check_shape(f"record[{key!r}]", array, tuple(spec.record_shapes[key]))
-                columns[key].append(array)
-            action = np.array(self.expert.act(obs, info, self.env), copy=True)
-            self._check_shape("the expert's action", action, (spec.action_dim,))
-            actions.append(action)
-            if trajectory != "action":
-                target = np.asarray(plugin.trajectory_target(record, action))
-                self._check_shape(f"trajectory_target ({trajectory!r})", target, (spec.action_mapping.trajectory_dim,))
-                targets.append(target)
-            obs, _reward, terminated, truncated, info = self.env.step(action)
-            if success_step < 0 and plugin.is_success(info):
-                success_step = step
-            if terminated or truncated:
-                break
-        arrays = {key: np.stack(values) for key, values in columns.items()}
-        arrays["action"] = np.stack(actions)
-        if trajectory != "action":
-            arrays[trajectory] = np.stack(targets)
-        return EpisodeResult(attempt, seed, success_step >= 0, success_step, arrays)
-
-    def close(self) -> None:
-        close = getattr(self.env, "close", None)
-        if callable(close):
-            close()
-
-
-def build_plugin(env_name: str, config: Mapping[str, Any]) -> EnvPlugin:
-    """The env plugin ``env_name`` with a JSON config, as collect workers rebuild it."""
-    cls = registry.load_env(env_name)
-    return cls(cls.Config.model_validate(dict(config)))
-
-
-# --------------------------------------------------------------------------------------------------
-# Worker pools: the same interface in-process (1 worker) and over spawned processes (>1)
-# --------------------------------------------------------------------------------------------------
-
-
-def _error_fields(exc: BaseException) -> dict[str, str]:
-    frames = traceback.extract_tb(exc.__traceback__)
-    where = f"{frames[-1].filename}:{frames[-1].lineno}" if frames else "?"
-    return {"error": f"{type(exc).__name__}: {exc}", "where": where}
-
-
-def _worker_main(conn: multiprocessing.connection.Connection, env_name: str, config_json: str) -> None:
-    """Collect worker: build the plugin, then answer ``{"attempt", "seed"}`` tasks until told to stop."""
-    # Ctrl-C reaches the whole process group; the parent decides what happens, workers just get closed.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        try:
-            runner = EpisodeRunner(build_plugin(env_name, json.loads(config_json)))
-        except Exception as exc:
-            conn.send_bytes(episode_codec.encode({"attempt": None, **_error_fields(exc)}, {}))
-            return
-        while True:
-            task = json.loads(conn.recv_bytes().decode("utf-8"))
-            if task.get("stop"):
-                break
-            try:
-                result = runner.run(task["attempt"], task["seed"])
-            except Exception as exc:
-                conn.send_bytes(episode_codec.encode({**task, **_error_fields(exc)}, {}))
-                continue
-            fields = {
-                "attempt": result.attempt,
-                "seed": result.seed,
-                "success": result.success,
-                "success_step": result.success_step,
-            }
-            conn.send_bytes(episode_codec.encode(fields, result.arrays))
-        runner.close()
-    except (EOFError, BrokenPipeError, ConnectionResetError):
-        pass  # the parent went away (killed or finished): nothing left to report to
-
-
-class _EpisodeFailed(Exception):
-    def __init__(self, fields: Mapping[str, Any]) -> None:
-        self.fields = dict(fields)
-        super().__init__(fields.get("error", "unknown error"))
-
-
-class _InProcessPool:
-    """One worker, in this process: no start-up cost, same results as a spawned worker."""
-
-    def __init__(self, env_name: str, config: Mapping[str, Any]) -> None:
-        try:
-            self._runner = EpisodeRunner(build_plugin(env_name, config))
-        except registry.PluginError:
-            raise
-        except Exception as exc:
-            raise _EpisodeFailed({"attempt": None, **_error_fields(exc)}) from exc
-        self._queue: list[tuple[int, int]] = []
-
-    @property
-    def idle(self) -> int:
-        return 1 - len(self._queue)
-
-    def submit(self, attempt: int, seed: int) -> None:
-        self._queue.append((attempt, seed))
-
-    def wait(self) -> EpisodeResult:
-        attempt, seed = self._queue.pop(0)
-        try:
-            return self._runner.run(attempt, seed)
-        except Exception as exc:
-            raise _EpisodeFailed({"attempt": attempt, "seed": seed, **_error_fields(exc)}) from exc
-
-    def close(self) -> None:
-        self._runner.close()
-
-
-class _ProcessPool:
-    """``workers`` spawned processes, one task each at a time."""
-
-    def __init__(self, env_name: str, config: Mapping[str, Any], workers: int) -> None:
-        ctx = multiprocessing.get_context("spawn")
-        config_json = json.dumps(config)
-        self._procs: list[multiprocessing.process.BaseProcess] = []
-        self._conns: list[multiprocessing.connection.Connection] = []
-        self._busy: dict[int, tuple[int, int]] = {}  # worker index -> (attempt, seed)
-        for index in range(workers):
-            parent_conn, child_conn = ctx.Pipe(duplex=True)
-            proc = ctx.Process(
-                target=_worker_main,
-                args=(child_conn, env_name, config_json),
-                name=f"fodmp-collect-{index}",
-                daemon=True,
-            )
-            proc.start()
-            child_conn.close()  # so the parent sees EOF when the worker dies
-            self._procs.append(proc)
-            self._conns.append(parent_conn)
-
-    @property
-    def idle(self) -> int:
-        return len(self._procs) - len(self._busy)
-
-    def submit(self, attempt: int, seed: int) -> None:
-        index = next(i for i in range(len(self._procs)) if i not in self._busy)
-        self._conns[index].send_bytes(json.dumps({"attempt": attempt, "seed": seed}).encode("utf-8"))
-        self._busy[index] = (attempt, seed)
-
-    def wait(self) -> EpisodeResult:
-        if not self._busy:
-            raise RuntimeError("wait() with no task in flight")
-        waitables: dict[Any, int] = {}
-        for index in self._busy:
-            waitables[self._conns[index]] = index
-            waitables[self._procs[index].sentinel] = index
-        ready = multiprocessing.connection.wait(list(waitables))
-        # a connection with data wins over its process's sentinel: a result sent just before exit counts
-        conns = [w for w in ready if isinstance(w, multiprocessing.connection.Connection)]
-        index = waitables[conns[0] if conns else ready[0]]
-        attempt, seed = self._busy.pop(index)
-        try:
-            fields, arrays = episode_codec.decode(self._conns[index].recv_bytes())
-        except (EOFError, OSError):
-            self._procs[index].join(timeout=5)
-            raise _EpisodeFailed(
-                {
-                    "attempt": attempt,
-                    "seed": seed,
-                    "error": f"collect worker {index} exited with code {self._procs[index].exitcode}",
-                    "where": "?",
-                }
-            ) from None
-        if "error" in fields:
-            raise _EpisodeFailed({"attempt": attempt, "seed": seed, **fields})
-        return EpisodeResult(fields["attempt"], fields["seed"], fields["success"], fields["success_step"], arrays)
-
-    def close(self) -> None:
-        for index, conn in enumerate(self._conns):
-            if index not in self._busy:
-                try:
-                    conn.send_bytes(b'{"stop": true}')
-                except OSError:
-                    pass
-        deadline = time.monotonic() + 5
-        for index, proc in enumerate(self._procs):
-            if index in self._busy:  # mid-episode and no longer needed: no reason to wait for it
-                proc.terminate()
-            proc.join(timeout=max(0.0, deadline - time.monotonic()))
-            if proc.is_alive():
-                proc.kill()
-                proc.join()
-        for conn in self._conns:
-            conn.close()
-
-
-def _make_pool(env_name: str, config: Mapping[str, Any], workers: int) -> _InProcessPool | _ProcessPool:
-    return _InProcessPool(env_name, config) if workers == 1 else _ProcessPool(env_name, config, workers)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -473,111 +217,133 @@ def _describe_failure(env_name: str, fields: Mapping[str, Any]) -> str:
     )
 
 
-def _collect_member(recipe: Recipe, member: _Member, attrs: dict[str, Any], quiet: bool) -> dict[str, Any]:
+def _open_writer(member: _Member, attrs: dict[str, Any], wanted: int, progress: ProgressBar) -> ReplayBufferWriter:
+    if not member.path.exists():
+        return ReplayBufferWriter.create(member.path, attrs)
+    writer = ReplayBufferWriter.open_append(member.path)
+    if writer.repair.anything:
+        progress.log(
+            f"{member.path}: discarded an interrupted episode ({writer.repair.discarded_rows} uncommitted rows)"
+        )
+    writer.update_attrs({"collect": {**writer.attrs["collect"], "episodes": wanted}})
+    return writer
+
+
+def _commit(writer: ReplayBufferWriter, episode: EpisodeResult, keep: bool, env_name: str) -> None:
+    if not keep:
+        writer.record_dropped(episode.attempt, episode.seed)
+        return
+    try:
+        writer.append(
+            episode.arrays,
+            seed=episode.seed,
+            success=episode.success,
+            success_step=episode.success_step,
+            attempt=episode.attempt,
+        )
+    except ReplayBufferError as exc:
+        raise StageError(
+            f"env plugin {env_name!r} produced an episode (attempt {episode.attempt}) that {writer.path} "
+            f"cannot store: {exc}"
+        ) from None
+
+
+class _Pools:
+    """One worker pool for all members of a collection, started when first needed."""
+
+    def __init__(self, env_name: str, workers: int) -> None:
+        self._env_name = env_name
+        self._workers = workers
+        self._pool: InProcessPool | ProcessPool | None = None
+
+    def configured(self, config: Mapping[str, Any]) -> InProcessPool | ProcessPool:
+        if self._pool is None:
+            self._pool = make_pool(self._env_name, self._workers)
+        try:
+            self._pool.configure(config)
+        except EpisodeFailed as exc:
+            raise StageError(_describe_failure(self._env_name, exc.fields)) from None
+        return self._pool
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+
+def _collect_member(
+    recipe: Recipe, member: _Member, attrs: dict[str, Any], pools: _Pools, quiet: bool
+) -> dict[str, Any]:
     wanted = recipe.data.episodes
-    keep_failures = recipe.data.keep_failures
-    label = member.label or recipe.env.name
+    env_name = recipe.env.name
     started = time.monotonic()
-    progress = ProgressBar(f"collect {label}", total=wanted, quiet=quiet)
-    if member.path.exists():
-        writer = ReplayBufferWriter.open_append(member.path)
-        if writer.repair.anything:
-            progress.log(
-                f"{member.path}: discarded an interrupted episode ({writer.repair.discarded_rows} uncommitted rows)"
-            )
-        writer.update_attrs({"collect": {**writer.attrs["collect"], "episodes": wanted}})
-    else:
-        writer = ReplayBufferWriter.create(member.path, attrs)
+    progress = ProgressBar(f"collect {member.label or env_name}", total=wanted, quiet=quiet)
+    writer = _open_writer(member, attrs, wanted, progress)
     first_episode = writer.n_episodes
     successes = writer.n_successes
     max_attempts = MAX_ATTEMPTS_PER_EPISODE * wanted
     next_attempt = writer.next_attempt
-    buffered: dict[int, EpisodeResult] = {}
-    in_flight = 0
+    finished: dict[int, EpisodeResult] = {}  # done but not yet decided (an earlier attempt still runs)
+    running = 0
 
     def status() -> str:
         attempts = writer.next_attempt
         return f"attempts {attempts}, success {successes}/{attempts}" if attempts else ""
 
     if successes < wanted and next_attempt < max_attempts:
-        workers = min(recipe.data.workers, max_attempts - next_attempt)
         with progress:
-            progress.update(completed=min(successes, wanted), status=status())
-            try:
-                pool = _make_pool(recipe.env.name, member.config, workers)
-            except _EpisodeFailed as exc:
-                raise StageError(_describe_failure(recipe.env.name, exc.fields)) from None
-            try:
-                while successes < wanted:
-                    # Keep the workers busy, but do not start attempts that will most likely be thrown
-                    # away: expected successes in flight (Laplace estimate of the rate) cover the need.
-                    rate = (successes + 1) / (writer.next_attempt + 1)
-                    pending = sum(r.success for r in buffered.values())
-                    while (
-                        pool.idle > 0
-                        and next_attempt < max_attempts
-                        and pending + in_flight * rate < wanted - successes
-                    ):
-                        pool.submit(next_attempt, episode_seed(recipe.seed, next_attempt))
-                        next_attempt += 1
-                        in_flight += 1
-                    if in_flight == 0:
-                        break  # attempt cap reached and everything decided
-                    try:
-                        result = pool.wait()
-                    except _EpisodeFailed as exc:
-                        raise StageError(_describe_failure(recipe.env.name, exc.fields)) from None
-                    in_flight -= 1
-                    buffered[result.attempt] = result
-                    while writer.next_attempt in buffered and successes < wanted:
-                        decided = buffered.pop(writer.next_attempt)
-                        if decided.success or keep_failures:
-                            try:
-                                writer.append(
-                                    decided.arrays,
-                                    seed=decided.seed,
-                                    success=decided.success,
-                                    success_step=decided.success_step,
-                                    attempt=decided.attempt,
-                                )
-                            except ReplayBufferError as exc:
-                                raise StageError(
-                                    f"env plugin {recipe.env.name!r} produced an episode (attempt "
-                                    f"{decided.attempt}) that {member.path} cannot store: {exc}"
-                                ) from None
-                        else:
-                            writer.record_dropped(decided.attempt, decided.seed)
-                        if decided.success:
-                            successes += 1
-                            progress.advance(status=status())
-                        else:
-                            progress.update(status=status())
-            finally:
-                pool.close()
+            progress.update(completed=successes, status=status())
+            pool = pools.configured(member.config)
+            while successes < wanted:
+                # Keep the workers busy without starting attempts that will most likely be thrown
+                # away: stop once the expected successes (Laplace estimate of the rate) cover the need.
+                rate = (successes + 1) / (writer.next_attempt + 1)
+                expected = sum(r.success for r in finished.values()) + running * rate
+                while pool.idle > 0 and next_attempt < max_attempts and expected < wanted - successes:
+                    pool.submit(next_attempt, episode_seed(recipe.seed, next_attempt))
+                    next_attempt += 1
+                    running += 1
+                    expected += rate
+                if running == 0:
+                    break  # attempt cap reached, every attempt decided
+                try:
+                    result = pool.wait()
+                except EpisodeFailed as exc:
+                    raise StageError(_describe_failure(env_name, exc.fields)) from None
+                running -= 1
+                finished[result.attempt] = result
+                # decide strictly in attempt order: this is what makes the dataset worker-independent
+                while writer.next_attempt in finished and successes < wanted:
+                    decided = finished.pop(writer.next_attempt)
+                    _commit(writer, decided, decided.success or recipe.data.keep_failures, env_name)
+                    successes += int(decided.success)
+                    progress.update(completed=successes, status=status())
+            # attempts started speculatively and not needed: let them finish before the next member
+            pool.drain()
     seconds = time.monotonic() - started
     attempts = writer.next_attempt
-    summary = {
+    new = writer.n_episodes - first_episode
+    if successes < wanted:
+        rate_text = f"{successes / attempts:.1%}" if attempts else "n/a"
+        raise StageError(
+            f"{member.path}: only {successes} of {wanted} episodes succeeded within {attempts} attempts "
+            f"(success rate {rate_text}, cap {MAX_ATTEMPTS_PER_EPISODE} attempts per episode); the expert of env "
+            f"{env_name!r} fails too often for this config. The {writer.n_episodes} episodes so far "
+            "are kept in the store."
+        )
+    return {
         "path": str(member.path),
         "label": member.label,
         "episodes": writer.n_episodes,
         "successful_episodes": successes,
-        "new_episodes": writer.n_episodes - first_episode,
+        "new_episodes": new,
         "steps": writer.n_steps,
         "attempts": attempts,
         "dropped": writer.n_dropped,
         "success_rate": successes / attempts if attempts else None,
         "seconds": round(seconds, 3),
-        "episodes_per_minute": round(60 * (writer.n_episodes - first_episode) / seconds, 2) if seconds > 0 else None,
+        "episodes_per_minute": round(60 * new / seconds, 2) if seconds > 0 else None,
     }
-    if successes < wanted:
-        rate = f"{successes / attempts:.1%}" if attempts else "n/a"
-        raise StageError(
-            f"{member.path}: only {successes} of {wanted} episodes succeeded within {attempts} attempts "
-            f"(success rate {rate}, cap {MAX_ATTEMPTS_PER_EPISODE} attempts per episode); the expert of env "
-            f"{recipe.env.name!r} fails too often for this config. The {writer.n_episodes} episodes so far "
-            "are kept in the store."
-        )
-    return summary
 
 
 def collect(recipe: Recipe, *, out: str | None = None, resume: bool = False, quiet: bool = False) -> dict[str, Any]:
@@ -592,7 +358,11 @@ def collect(recipe: Recipe, *, out: str | None = None, resume: bool = False, qui
     for member in members:  # refuse before collecting anything
         _check_existing(member, wanted_attrs[member.path], resume)
     started = time.monotonic()
-    stores = [_collect_member(recipe, m, wanted_attrs[m.path], quiet) for m in members]
+    pools = _Pools(recipe.env.name, min(recipe.data.workers, MAX_ATTEMPTS_PER_EPISODE * recipe.data.episodes))
+    try:
+        stores = [_collect_member(recipe, m, wanted_attrs[m.path], pools, quiet) for m in members]
+    finally:
+        pools.close()
     seconds = time.monotonic() - started
     new = sum(s["new_episodes"] for s in stores)
     attempts = sum(s["attempts"] for s in stores)

@@ -100,6 +100,7 @@ def _rollouts(policy_path: str, seeds: list[int], max_steps: int | None, threads
     import torch
 
     if threads is not None:
+        # Batch-1 plans of small networks are fastest, and steadiest under load, on one intra-op thread.
         torch.set_num_threads(threads)
     warnings.filterwarnings("ignore", category=UserWarning)
     policy = Policy.from_file(Path(policy_path))
@@ -146,7 +147,7 @@ def evaluate(
     with ProgressBar("eval", total=episodes, quiet=quiet) as bar:
         if len(chunks) == 1:
             for s in seeds:
-                results.extend(json.loads(_rollouts(str(policy_path), [s], max_steps, None)))
+                results.extend(json.loads(_rollouts(str(policy_path), [s], max_steps, 1)))
                 bar.advance(1, status=f"success {sum(r['success'] for r in results)}/{len(results)}")
         else:
             ctx = mp.get_context("spawn")

@@ -130,7 +130,22 @@ class DistillSection(Section):
     rho: float = Field(7.0, gt=0)
     teacher_solver: Literal["euler", "heun"] = "heun"
     distance: Literal["l2", "pseudo_huber"] = "pseudo_huber"
-    weighting: Literal["uniform", "snr"] = "uniform"
+    distance_space: Literal["trajectory", "params"] = Field(
+        "trajectory", description="compare student and target after decoding (trajectory) or as raw parameters"
+    )
+    weighting: Literal["uniform", "inverse_step"] = Field(
+        "uniform", description="lambda(t_n): uniform (OpenAI CD) or 1/(t_{n+k} - t_n) (improved CT)"
+    )
+    parametrization: Literal["teacher_init", "song"] = Field(
+        "teacher_init",
+        description="c_out = 1 - c_skip, so a student initialised from the teacher starts as the teacher's denoiser "
+        "(teacher_init), or Song et al.'s c_out = (s - s_min) s_d / sqrt(s^2 + s_d^2) (song)",
+    )
+    paper_inference_noise: Literal["standard_normal", "teacher_estimate"] = Field(
+        "standard_normal",
+        description="variant paper only: theta_T ~ N(0, I) as the paper's inference loop says, or the teacher's "
+        "parameter estimate of trajectory noise N(0, sigma_max^2) (what the student saw in training; one more call)",
+    )
     inference_steps: int = Field(1, ge=1, le=3)
 
     @model_validator(mode="after")

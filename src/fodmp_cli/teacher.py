@@ -47,7 +47,7 @@ class TrainingData:
     dataset_seeds: list[int]
 
 
-def load_training_data(recipe: Recipe, store_path: Path) -> TrainingData:
+def load_training_data(recipe: Recipe, store_path: Path, normalizer: Normalizer | None = None) -> TrainingData:
     """Read the dataset, split by episode, normalize with training statistics and cut windows."""
     from fodmp_cli.data.replay_buffer import ReplayBuffer
 
@@ -61,13 +61,19 @@ def load_training_data(recipe: Recipe, store_path: Path) -> TrainingData:
             f"{store_path}: dataset was collected with env {stored_name!r}, the recipe names {recipe.env.name!r}"
         )
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
+    if plugin.suite():
+        raise UserError(
+            f"recipe {recipe.name!r} names a suite of tasks; training and distillation take one task per recipe "
+            "(collect the suite at once, then train each task's own recipe)"
+        )
     spec = plugin.spec()
     try:
         episodes = [episode_arrays(buffer.episode(i), plugin, spec) for i in range(buffer.n_episodes)]
     except ValueError as exc:
         raise UserError(f"{store_path}: {exc}") from None
     train_idx, val_idx = split_episodes(len(episodes), recipe.data.val_fraction, recipe.seed)
-    normalizer = fit_normalizer([episodes[i] for i in train_idx])
+    if normalizer is None:
+        normalizer = fit_normalizer([episodes[i] for i in train_idx])
 
     def windows(indices: list[int]) -> Windows:
         eps = [normalize_episode(episodes[i], normalizer) for i in indices]

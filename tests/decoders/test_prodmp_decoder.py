@@ -56,15 +56,21 @@ def oracle(config: ProDMPConfig, grid: TimeGrid, dof: int, params, y0, dy0, tabl
 def random_case(seed: int):
     """A random config, grid, DoF count and inputs; tau / table_dt is kept an integer (oracle pitfall)."""
     rng = np.random.default_rng(seed)
-    num_basis = int(rng.integers(1, 16))
+    num_basis = seed + 1 if seed < 2 else int(rng.integers(3, 16))  # 1 and 2 are special cases in mp-pytorch
     outside = int(rng.integers(0, 3)) if num_basis >= 7 else 0
     table_dt = float(rng.choice([0.01, 0.01, 0.005]))
-    grid = TimeGrid(dt=float(rng.choice([0.01, 0.02, 0.05, 0.1, 0.015, 0.033])), steps=int(rng.integers(4, 41)))
+    steps = int(rng.integers(4, 41))
     tau = None
-    if rng.random() < 0.5:  # an explicit tau between half and twice the plan duration
-        tau = max(1, round(grid.duration * rng.uniform(0.5, 2.0) / table_dt)) * table_dt
-    else:  # the derived tau must also divide into table steps
-        grid = TimeGrid(dt=table_dt * int(rng.integers(1, 11)), steps=grid.steps)
+    if rng.random() < 0.5:  # an explicit tau between half and twice the plan duration, off the table step
+        dt = float(rng.choice([0.01, 0.02, 0.05, 0.1, 0.015, 0.033]))
+        tau = max(1, round(dt * steps * rng.uniform(0.5, 2.0) / table_dt)) * table_dt
+    else:  # the derived tau must divide into table steps
+        dt = table_dt * int(rng.integers(1, 11))
+    # keep the oracle's table (6 tau / table_dt rows, built in O(rows^2)) small
+    steps = min(steps, max(4, int(1.5 / dt)))
+    grid = TimeGrid(dt=dt, steps=steps)
+    if tau is not None and tau > 3.0:
+        tau = 3.0
     auto_scale = bool(rng.random() < 0.3)
     config = ProDMPConfig(
         num_basis=num_basis,
@@ -85,7 +91,9 @@ def random_case(seed: int):
     weight_std = 1.0 if auto_scale else 50.0  # auto-scaled weights are O(1), raw ones O(basis^-1)
     params = torch.randn(batch, dof * (num_basis + 1), generator=gen, dtype=F64) * weight_std
     y0 = torch.randn(batch, dof, generator=gen, dtype=F64)
-    dy0 = torch.zeros(batch, dof, dtype=F64) if rng.random() < 0.4 else torch.randn(batch, dof, generator=gen, dtype=F64)
+    dy0 = (
+        torch.zeros(batch, dof, dtype=F64) if rng.random() < 0.4 else torch.randn(batch, dof, generator=gen, dtype=F64)
+    )
     return config, grid, dof, params, y0, dy0
 
 

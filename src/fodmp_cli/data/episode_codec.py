@@ -27,7 +27,7 @@ def encode(fields: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> bytes
     layout = []
     blobs = []
     for name, value in arrays.items():
-        array = np.ascontiguousarray(value)
+        array = np.asarray(value)  # tobytes() below is C-ordered whatever the layout
         if array.dtype.kind not in _ALLOWED_KINDS:
             raise ValueError(f"array {name!r} has dtype {array.dtype}, expected a bool, int or float dtype")
         blob = array.tobytes()

@@ -126,6 +126,8 @@ class ReplayBuffer:
         self.path = path
         self._root = root
         self._data, self._meta = _check_layout(root, path)
+        # episode_ends before the data shapes: data only grows, so rows read afterwards cover every end
+        # read here, even while a collect process is appending
         all_ends = np.asarray(self._meta[EPISODE_ENDS][:], dtype=np.int64)
         self._n = committed_episodes(all_ends, _data_rows(self._data))
         self._ends = all_ends[: self._n]
@@ -190,6 +192,13 @@ class ReplayBuffer:
         """Every data key's rows of episode ``index`` (negative counts from the end)."""
         rows = self.episode_slice(index)
         return {key: np.asarray(self._data[key][rows]) for key in self.keys}
+
+    def rows(self, key: str, start: int, stop: int) -> np.ndarray:
+        """Rows ``start:stop`` of ``data/<key>``, clipped to the committed steps."""
+        if key not in self._data:
+            raise KeyError(f"{self.path} has no data/{key}; keys: {', '.join(self.keys)}")
+        stop = min(stop, self.n_steps)
+        return np.asarray(self._data[key][start:stop])
 
     def array(self, key: str) -> np.ndarray:
         """All committed rows of ``data/<key>``."""

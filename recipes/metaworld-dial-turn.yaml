@@ -1,0 +1,19 @@
+# MetaWorld dial-turn-v3: 50 scripted-expert demonstrations, ProDMP over the commanded end-effector set-point
+# plus gripper (4 DoF), evaluated on 50 held-out episode seeds.
+name: metaworld-dial-turn
+seed: 0
+env:
+  name: metaworld
+  task: dial-turn-v3
+  max_episode_steps: 500
+decoder:
+  name: prodmp
+data:
+  path: runs/{name}/data.zarr
+  episodes: 50
+horizon:
+  obs: 2
+  pred: 16
+  act: 8
+eval:
+  episodes: 50

@@ -1,0 +1,36 @@
+# Seconds-long MetaWorld smoke run for tests: 4 short reach episodes (the expert succeeds in <= ~65 steps,
+# and episodes end at success), tiny networks and step counts, 2 eval episodes.
+name: metaworld-reach-tiny
+seed: 0
+env:
+  name: metaworld
+  task: reach-v3
+  max_episode_steps: 100
+decoder:
+  name: prodmp
+data:
+  path: runs/{name}/data.zarr
+  episodes: 4
+  val_fraction: 0.25
+horizon:
+  obs: 2
+  pred: 16
+  act: 8
+teacher:
+  steps: 30
+  batch_size: 32
+  checkpoint_every: 15
+  optim:
+    warmup_steps: 5
+  network:
+    width: 64
+    depth: 1
+distill:
+  steps: 30
+  batch_size: 32
+  checkpoint_every: 15
+  optim:
+    warmup_steps: 5
+eval:
+  episodes: 2
+  max_steps: 100

@@ -1,0 +1,21 @@
+# Push-T (Diffusion Policy's task, pymunk 7): 200 demonstrations from the planning expert, low-dim
+# keypoint observations (9 block keypoints + agent = 20-D), ProDMP over the 2-D absolute target positions.
+# Success: coverage > 0.95 at any step of a 300-step episode; score: mean over episodes of the max
+# normalized coverage (Diffusion Policy's). Evaluated on 100 seeds disjoint from the collection seeds.
+name: pusht
+seed: 0
+env:
+  name: pusht
+  obs_mode: keypoints
+  max_episode_steps: 300
+decoder:
+  name: prodmp
+data:
+  path: runs/{name}/data.zarr
+  episodes: 200
+horizon:
+  obs: 2
+  pred: 16
+  act: 8
+eval:
+  episodes: 100

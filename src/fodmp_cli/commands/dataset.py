@@ -1,0 +1,84 @@
+"""``fodmp dataset info`` and ``fodmp dataset render``: look inside a collected dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+from fodmp_cli.commands.options import JsonFlag, QuietFlag
+from fodmp_cli.errors import UserError
+
+if TYPE_CHECKING:
+    from fodmp_cli.data.replay_buffer import ReplayBuffer
+
+dataset_app = typer.Typer(
+    name="dataset", help="Inspect and render datasets (zarr replay buffers).", no_args_is_help=True
+)
+
+PathArg = Annotated[Path, typer.Argument(help="dataset (zarr directory store)", show_default=False)]
+
+
+def _open(path: Path) -> ReplayBuffer:
+    from fodmp_cli.data.replay_buffer import ReplayBuffer, ReplayBufferError
+
+    try:
+        return ReplayBuffer.open(path)
+    except ReplayBufferError as exc:
+        raise UserError(str(exc)) from None
+
+
+@dataset_app.command("info")
+def info_command(path: PathArg, as_json: JsonFlag = False) -> None:
+    """Episodes, steps, success, per-key shape/dtype/range and the env that recorded the dataset."""
+    from fodmp_cli.cli import emit
+    from fodmp_cli.data.summary import describe, describe_text
+
+    info = describe(_open(path))
+    emit(info, as_json, text=describe_text(info))
+
+
+@dataset_app.command("render")
+def render_command(
+    path: PathArg,
+    episode: Annotated[int, typer.Option("--episode", "-e", help="episode index (0-based)")] = 0,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="output video: .gif or .mp4", show_default=False)
+    ] = None,
+    size: Annotated[int, typer.Option("--size", min=16, max=4096, help="frame size in pixels")] = 256,
+    fps: Annotated[
+        float | None, typer.Option("--fps", min=0.1, help="frames per second (default: env control rate)")
+    ] = None,
+    quiet: QuietFlag = False,
+    as_json: JsonFlag = False,
+) -> None:
+    """Replay one recorded episode through its env plugin into a GIF or MP4."""
+    from fodmp_cli.cli import emit
+    from fodmp_cli.data.render import VIDEO_SUFFIXES, render_episode
+    from fodmp_cli.progress import ProgressBar
+
+    if out is None:
+        raise UserError("--out/-o: required, the video file to write (.gif or .mp4)")
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise UserError(f"--out {out}: unknown video type {out.suffix or '(none)'!r}; use .gif or .mp4")
+    if out.suffix.lower() == ".mp4" and size % 2:
+        raise UserError(f"--size {size}: mp4 needs an even frame size")
+    buffer = _open(path)
+    if not 0 <= episode < buffer.n_episodes:
+        raise UserError(
+            f"--episode {episode}: out of range, {path} has {buffer.n_episodes} episodes (0..{buffer.n_episodes - 1})"
+            if buffer.n_episodes
+            else f"{path} has no episodes to render"
+        )
+    steps = int(buffer.episode_lengths[episode])
+    with ProgressBar(f"render episode {episode}", total=steps, quiet=quiet) as bar:
+        try:
+            result = render_episode(buffer, episode, out, size=size, fps=fps, on_frame=bar.advance)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    emit(result, as_json, text=f"wrote {result['path']} ({result['frames']} frames at {result['fps']:g} fps)")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(dataset_app, name="dataset")

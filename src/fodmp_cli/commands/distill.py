@@ -1,0 +1,47 @@
+"""``fodmp distill``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fodmp_cli.commands.options import DeviceFlag, JsonFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
+
+
+def distill_command(
+    recipe: RecipeArg,
+    teacher: Annotated[
+        Path | None, typer.Option("--teacher", help="teacher run directory; default: teacher.run_dir")
+    ] = None,
+    data: Annotated[Path | None, typer.Option("--data", help="dataset (zarr); default: the recipe's data.path")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="student run directory; default: distill.run_dir")] = None,
+    steps: Annotated[
+        int | None, typer.Option("--steps", min=1, help="optimizer steps (overrides distill.steps)")
+    ] = None,
+    resume: ResumeFlag = False,
+    device: DeviceFlag = "auto",
+    overrides: SetFlag = None,
+    quiet: QuietFlag = False,
+    as_json: JsonFlag = False,
+) -> None:
+    """Consistency-distill the teacher into a one-step student (FODMP; ManiCM-style with the chunk decoder)."""
+    from fodmp_cli.cli import emit
+    from fodmp_cli.distill import distill
+    from fodmp_cli.recipe import load_recipe
+
+    loaded = load_recipe(recipe, overrides or [])
+    summary = distill(
+        loaded, teacher_dir=teacher, data_path=data, out=out, steps=steps, resume=resume, device=device, quiet=quiet
+    )
+    if summary:
+        text = (
+            f"{summary['method']} student ({summary['variant']}) distilled: {summary['steps']} steps, final loss "
+            f"{summary['final_loss']:.4g} -> {summary['policy']}"
+        )
+        emit(summary, as_json, None if as_json else text)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("distill")(distill_command)

@@ -1,0 +1,38 @@
+"""``fodmp run``."""
+
+from __future__ import annotations
+
+import typer
+
+from fodmp_cli.commands.options import DeviceFlag, JsonFlag, QuietFlag, RecipeArg, SetFlag
+
+
+def run_command(
+    recipe: RecipeArg,
+    device: DeviceFlag = "auto",
+    overrides: SetFlag = None,
+    quiet: QuietFlag = False,
+    as_json: JsonFlag = False,
+) -> None:
+    """Chain collect, train-teacher, distill and eval; stages whose inputs did not change are skipped."""
+    from fodmp_cli.cli import emit
+    from fodmp_cli.pipeline import run_pipeline
+    from fodmp_cli.recipe import load_recipe
+
+    report = run_pipeline(load_recipe(recipe, overrides or []), device=device, quiet=quiet)
+    lines = [f"fodmp run {report['recipe']}:"]
+    for stage, info in report["stages"].items():
+        lines.append(f"  {stage:<14} {info['status']}")
+    for label, ev in report["eval"].items():
+        lat = ev["latency_ms"]
+        lines.append(
+            f"  {label:<8} {ev['method']:<8} success {ev['success_rate']:.1%} over {ev['episodes']} episodes, "
+            f"score {ev['mean_score']:.3f}, plan p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms "
+            f"({ev['network_calls_per_plan']} calls)"
+        )
+    lines.append(f"  student plans {report['speedup_p50']:.1f}x faster than the teacher (p50)")
+    emit(report, as_json, "\n".join(lines))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("run")(run_command)

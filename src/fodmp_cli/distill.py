@@ -1,0 +1,402 @@
+"""``fodmp distill``: consistency distillation of the teacher into a one-step student (the paper's Algorithm 1).
+
+Two variants, both trained against a frozen teacher taking one ODE step over ``skip`` grid intervals:
+
+* ``paper`` -- Algorithm 1 as written. The student reads *parameters*: ``theta_{n+k} = E(tau_{n+k})``, the
+  teacher network's estimate at the noisy trajectory, and is held consistent with the target network at
+  ``theta_hat_n = E(tau_hat_n)``. The paper's inference loop then feeds it ``theta_T ~ N(0, I)``, which is not
+  the distribution it was trained on; ``distill.paper_inference_noise: teacher_estimate`` feeds it what it saw
+  in training instead (the teacher's estimate of trajectory noise; one more network call).
+* ``trajectory`` -- self-consistent: the student reads the noisy trajectory ``tau_{n+k}`` itself and outputs
+  parameters, with the boundary term applied to the least-squares fit of its input, so inference starts from
+  trajectory noise ``N(0, sigma_max^2 I)`` exactly as in training.
+
+Either way the student is ``f(u, s) = c_skip(s) base(u) + c_out(s) est(u, s)`` with ``c_skip(s_min) = 1`` and
+``c_out(s_min) = 0``: f is the identity at ``sigma_min`` (on parameters; on trajectories up to the decoder's
+projection). ``est`` is the teacher-form denoised estimate computed with the student's own network, which is
+initialised from the teacher's, so with ``parametrization: teacher_init`` (``c_out = 1 - c_skip``) the student
+starts out as the teacher's one-step denoiser.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from fodmp_cli.api import Decoder
+from fodmp_cli.artifacts import atomic_write_json, load_policy_tensors, manifest, read_policy_metadata, save_policy
+from fodmp_cli.data.normalizer import Normalizer
+from fodmp_cli.denoiser import TrajectoryDenoiser, build_denoiser
+from fodmp_cli.diffusion import Preconditioning, karras_sigmas, ode_step
+from fodmp_cli.errors import UserError
+from fodmp_cli.nets import NetShapes
+from fodmp_cli.recipe import DistillSection, Recipe
+
+
+class ConsistencyStudent(nn.Module):
+    def __init__(
+        self,
+        net: nn.Module,
+        decoder: Decoder,
+        precond: Preconditioning,
+        shapes: NetShapes,
+        *,
+        variant: str,
+        parametrization: str,
+        sigma_min: float,
+        sigma_max: float,
+        sigma_data: float,
+        teacher_net: nn.Module | None = None,
+    ) -> None:
+        super().__init__()
+        self.net = net
+        self.decoder = decoder
+        self.precond = precond
+        self.shapes = shapes
+        self.variant = variant
+        self.parametrization = parametrization
+        self.sigma_min = sigma_min
+        self.sigma_max = sigma_max
+        self.sigma_data = sigma_data
+        # Only variant paper with teacher_estimate inference carries the (frozen) teacher network.
+        self.teacher_net = teacher_net
+        if teacher_net is not None:
+            teacher_net.requires_grad_(False)
+
+    # -- pieces ---------------------------------------------------------------------------------------
+    def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.decoder.decode(params, y0, dy0)
+
+    def consistency_coefficients(self, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        sd2 = self.sigma_data**2
+        c_skip = sd2 / ((sigma - self.sigma_min) ** 2 + sd2)
+        if self.parametrization == "teacher_init":
+            return c_skip, 1.0 - c_skip
+        return c_skip, (sigma - self.sigma_min) * self.sigma_data / torch.sqrt(sigma**2 + sd2)
+
+    def _state(self, y0: torch.Tensor, dy0: torch.Tensor) -> torch.Tensor:
+        return torch.cat([y0, dy0 * self.decoder.grid.dt], dim=-1)
+
+    def _denoised_params(
+        self,
+        net: nn.Module,
+        x: torch.Tensor,
+        obs: torch.Tensor,
+        y0: torch.Tensor,
+        dy0: torch.Tensor,
+        sigma: torch.Tensor,
+    ) -> torch.Tensor:
+        """Parameters of the teacher-form denoiser ``D(x, sigma)`` computed with network ``net``."""
+        c_skip, c_out, c_in, c_noise = self.precond.coefficients(sigma)
+        params = net(x * c_in.view(-1, 1, 1), obs, self._state(y0, dy0), c_noise)
+        if self.precond.kind == "mpd":
+            return params  # c_skip = 0: the denoised trajectory is decode(params) itself
+        pos, _ = self.decode(params, y0, dy0)
+        return self.decoder.fit(c_skip.view(-1, 1, 1) * x + c_out.view(-1, 1, 1) * pos, y0, dy0)
+
+    def forward(
+        self, inp: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: torch.Tensor
+    ) -> torch.Tensor:
+        """``f(inp, sigma) -> params[B, P]``; ``inp`` is a trajectory (variant trajectory) or parameters (paper)."""
+        if self.variant == "trajectory":
+            x, base = inp, self.decoder.fit(inp, y0, dy0)
+        else:
+            x, base = self.decode(inp, y0, dy0)[0], inp
+        est = self._denoised_params(self.net, x, obs, y0, dy0, sigma)
+        c_skip, c_out = self.consistency_coefficients(sigma)
+        return c_skip.view(-1, 1) * base + c_out.view(-1, 1) * est
+
+    def teacher_params(
+        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: torch.Tensor
+    ) -> torch.Tensor:
+        if self.teacher_net is None:
+            raise RuntimeError("this student carries no teacher network")
+        return self._denoised_params(self.teacher_net, x, obs, y0, dy0, sigma)
+
+    # -- inference ------------------------------------------------------------------------------------
+    def sampling_sigmas(self, steps: int, grid_size: int) -> list[float]:
+        grid = karras_sigmas(self.sigma_max, self.sigma_min, grid_size)
+        index = torch.linspace(0, grid_size - 1, steps + 1).round().long()[:-1]
+        return [float(grid[i]) for i in index]
+
+    @torch.no_grad()
+    def plan_params(
+        self,
+        obs: torch.Tensor,
+        y0: torch.Tensor,
+        dy0: torch.Tensor,
+        sampler: dict[str, Any],
+        generator: torch.Generator,
+    ) -> torch.Tensor:
+        batch = obs.shape[0]
+        sigmas = self.sampling_sigmas(int(sampler["steps"]), int(sampler["grid_size"]))
+
+        def noise(shape: tuple[int, ...]) -> torch.Tensor:
+            return torch.randn(shape, generator=generator).to(obs.device, obs.dtype)
+
+        def level(s: float) -> torch.Tensor:
+            return torch.full((batch,), s, dtype=obs.dtype, device=obs.device)
+
+        traj_shape = (batch, self.shapes.pred_steps, self.shapes.dof)
+        params: torch.Tensor | None = None
+        for i, s in enumerate(sigmas):
+            if i == 0:
+                x = noise(traj_shape) * s
+            else:
+                # Multistep consistency sampling: re-noise the current clean estimate to level s.
+                clean, _ = self.decode(params, y0, dy0)
+                x = clean + math.sqrt(max(s**2 - self.sigma_min**2, 0.0)) * noise(traj_shape)
+            if self.variant == "trajectory":
+                inp = x
+            elif sampler.get("noise") == "teacher_estimate":
+                inp = self.teacher_params(x, obs, y0, dy0, level(s))
+            else:
+                inp = noise((batch, self.decoder.num_params))  # the paper's theta_T ~ N(0, I)
+            params = self(inp, obs, y0, dy0, level(s))
+        assert params is not None
+        return params
+
+
+def student_model_meta(teacher_model: dict[str, Any], cfg: DistillSection, sigma_data: float) -> dict[str, Any]:
+    return {
+        **teacher_model,
+        "student": {
+            "variant": cfg.variant,
+            "parametrization": cfg.parametrization,
+            "sigma_min": cfg.sigma_min,
+            "sigma_max": cfg.sigma_max,
+            "sigma_data": sigma_data,
+            "carries_teacher": cfg.variant == "paper" and cfg.paper_inference_noise == "teacher_estimate",
+        },
+    }
+
+
+def build_student(model_meta: dict[str, Any]) -> ConsistencyStudent:
+    teacher_like = build_denoiser(model_meta)
+    s = model_meta["student"]
+    return ConsistencyStudent(
+        teacher_like.net,
+        teacher_like.decoder,
+        teacher_like.precond,
+        teacher_like.shapes,
+        variant=s["variant"],
+        parametrization=s["parametrization"],
+        sigma_min=float(s["sigma_min"]),
+        sigma_max=float(s["sigma_max"]),
+        sigma_data=float(s["sigma_data"]),
+        teacher_net=copy.deepcopy(teacher_like.net) if s.get("carries_teacher") else None,
+    )
+
+
+def pseudo_huber(diff: torch.Tensor) -> torch.Tensor:
+    """Per-sample ``sqrt(|d|^2 + c^2) - c`` with ``c = 0.00054 sqrt(dim)`` (improved consistency training)."""
+    flat = diff.reshape(diff.shape[0], -1)
+    c = 0.00054 * math.sqrt(flat.shape[1])
+    return torch.sqrt((flat**2).sum(dim=1) + c * c) - c
+
+
+class ConsistencyDistillationTask:
+    """Algorithm 1 as a :class:`fodmp_cli.train.TrainTask` (the target network is the loop's ``target`` EMA)."""
+
+    def __init__(self, train_windows: Any, val_windows: Any, teacher: TrajectoryDenoiser, cfg: DistillSection) -> None:
+        self.train_windows = train_windows
+        self.val_windows = val_windows
+        self.teacher = teacher.eval().requires_grad_(False)
+        self.cfg = cfg
+        self.grid = torch.flip(karras_sigmas(cfg.sigma_max, cfg.sigma_min, cfg.grid_size, cfg.rho), [0])  # ascending
+
+    def sample_batch(
+        self, generator: torch.Generator, batch_size: int, device: torch.device
+    ) -> dict[str, torch.Tensor]:
+        index = torch.randint(len(self.train_windows), (batch_size,), generator=generator)
+        return {k: v.to(device) for k, v in self.train_windows.select(index).items()}
+
+    def _teacher_denoise(self, batch: dict[str, torch.Tensor]) -> Any:
+        return lambda x, s: self.teacher(x, batch["obs"], batch["y0"], batch["dy0"], s)
+
+    def _teacher_params(
+        self, student: ConsistencyStudent, x: torch.Tensor, batch: dict[str, torch.Tensor], sigma: torch.Tensor
+    ) -> torch.Tensor:
+        return student._denoised_params(self.teacher.net, x, batch["obs"], batch["y0"], batch["dy0"], sigma)
+
+    def _consistency_loss(
+        self, model: nn.Module, target_net: nn.Module, batch: dict[str, torch.Tensor], generator: torch.Generator
+    ) -> torch.Tensor:
+        cfg = self.cfg
+        traj, obs, y0, dy0 = batch["traj"], batch["obs"], batch["y0"], batch["dy0"]
+        batch_size, k = traj.shape[0], cfg.skip
+        grid = self.grid.to(traj.device, traj.dtype)
+        n = torch.randint(0, cfg.grid_size - k, (batch_size,), generator=generator).to(traj.device)
+        t_n, t_nk = grid[n], grid[n + k]
+        noise = torch.randn(traj.shape, generator=generator).to(traj.device)
+        tau_nk = traj + t_nk.view(-1, 1, 1) * noise
+        student = model.module if hasattr(model, "module") else model
+        with torch.no_grad():
+            tau_hat_n = ode_step(self._teacher_denoise(batch), tau_nk, t_nk, t_n, cfg.teacher_solver)
+            if cfg.variant == "trajectory":
+                student_in, target_in = tau_nk, tau_hat_n
+            else:
+                student_in = self._teacher_params(student, tau_nk, batch, t_nk)
+                target_in = self._teacher_params(student, tau_hat_n, batch, t_n)
+            target = target_net(target_in, obs, y0, dy0, t_n)
+        pred = model(student_in, obs, y0, dy0, t_nk)
+        if cfg.distance_space == "trajectory":
+            diff = student.decode(pred, y0, dy0)[0] - student.decode(target, y0, dy0)[0]
+        else:
+            diff = pred - target
+        dist = pseudo_huber(diff) if cfg.distance == "pseudo_huber" else (diff.reshape(batch_size, -1) ** 2).mean(1)
+        weight = 1.0 / (t_nk - t_n) if cfg.weighting == "inverse_step" else torch.ones_like(t_n)
+        return (weight * dist).mean()
+
+    def loss(self, model, batch, emas, generator):
+        return self._consistency_loss(model, emas["target"], batch, generator), {}
+
+    @torch.no_grad()
+    def validation_loss(self, model: nn.Module, generator: torch.Generator, device: torch.device) -> float | None:
+        """One-step student error against the clean validation trajectories (normalized units, RMS)."""
+        if self.val_windows is None:
+            return None
+        fixed = torch.Generator().manual_seed(12345)
+        n = min(len(self.val_windows), 1024)
+        index = torch.randperm(len(self.val_windows), generator=fixed)[:n]
+        batch = {k: v.to(device) for k, v in self.val_windows.select(index).items()}
+        student = model.module if hasattr(model, "module") else model
+        sampler = {"steps": 1, "grid_size": self.cfg.grid_size, "noise": _noise_name(self.cfg)}
+        params = student.plan_params(batch["obs"], batch["y0"], batch["dy0"], sampler, fixed)
+        pos, _ = student.decode(params, batch["y0"], batch["dy0"])
+        return float(torch.sqrt(((pos - batch["traj"]) ** 2).mean()))
+
+
+def _noise_name(cfg: DistillSection) -> str:
+    if cfg.variant == "trajectory":
+        return "trajectory"
+    return cfg.paper_inference_noise
+
+
+def distill(
+    recipe: Recipe,
+    teacher_dir: Path | None = None,
+    data_path: Path | None = None,
+    out: Path | None = None,
+    steps: int | None = None,
+    resume: bool = False,
+    device: str = "auto",
+    quiet: bool = False,
+) -> dict[str, Any]:
+    from fodmp_cli.evaluate import resolve_policy_path
+    from fodmp_cli.teacher import load_training_data, policy_meta
+    from fodmp_cli.train import TrainSettings, train
+
+    cfg = recipe.distill
+    if cfg.variant == "paper" and cfg.paper_inference_noise == "standard_normal" and cfg.inference_steps > 1:
+        raise UserError(
+            "distill.inference_steps > 1 needs variant trajectory or paper_inference_noise teacher_estimate"
+        )
+    started = time.time()
+    teacher_path = resolve_policy_path(teacher_dir or recipe.path(recipe.teacher.run_dir))
+    teacher_meta = read_policy_metadata(teacher_path)
+    if teacher_meta["kind"] != "teacher":
+        raise UserError(f"{teacher_path}: is a {teacher_meta['kind']} policy; distill needs a teacher")
+    tensors = load_policy_tensors(teacher_path)
+    teacher = build_denoiser(teacher_meta["model"])
+    teacher.load_state_dict({k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")})
+    normalizer = Normalizer.from_state_tensors(tensors, ["obs", "traj"])
+    store = data_path or recipe.path(recipe.data.path)
+    # The student lives in the teacher's normalized space: reuse its statistics, never refit them.
+    data = load_training_data(recipe, store, normalizer=normalizer)
+    if data.train.obs.shape[-1] != teacher_meta["model"]["obs_dim"]:
+        raise UserError(
+            f"{store}: observations have {data.train.obs.shape[-1]} columns, the teacher was trained on "
+            f"{teacher_meta['model']['obs_dim']}"
+        )
+    model_meta = student_model_meta(teacher_meta["model"], cfg, float(teacher_meta["model"]["precond"]["sigma_data"]))
+    student = build_student(model_meta)
+    student.net.load_state_dict(teacher.net.state_dict())
+    if student.teacher_net is not None:
+        student.teacher_net.load_state_dict(teacher.net.state_dict())
+    settings = TrainSettings(
+        steps=steps or cfg.steps,
+        batch_size=cfg.batch_size,
+        lr=cfg.optim.lr,
+        betas=tuple(cfg.optim.betas),
+        weight_decay=cfg.optim.weight_decay,
+        warmup_steps=cfg.optim.warmup_steps,
+        grad_clip=cfg.optim.grad_clip,
+        ema_decay=cfg.ema_decay,
+        checkpoint_every=cfg.checkpoint_every,
+        val_every=cfg.checkpoint_every,
+        seed=recipe.seed,
+        extra_emas={"target": cfg.target_ema},
+    )
+    task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg)
+    run_dir = out or recipe.path(cfg.run_dir)
+    try:
+        result = train(
+            student, task, settings, run_dir, resume=resume, device=device, quiet=quiet, description="distill"
+        )
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if int(os.environ.get("RANK", "0")) != 0:
+        return {}
+    sampler = {
+        "steps": cfg.inference_steps,
+        "grid_size": cfg.grid_size,
+        "sigma_min": cfg.sigma_min,
+        "sigma_max": cfg.sigma_max,
+        "noise": _noise_name(cfg),
+        "noise_distribution": {
+            "trajectory": f"trajectory N(0, {cfg.sigma_max}^2 I), as in training",
+            "standard_normal": "parameters N(0, I), the paper's inference loop",
+            "teacher_estimate": f"teacher estimate E(tau_T) of trajectory noise N(0, {cfg.sigma_max}^2 I)",
+        }[_noise_name(cfg)],
+    }
+    distill_settings = cfg.model_dump(mode="json")
+    meta = policy_meta(
+        recipe,
+        data.spec,
+        "student",
+        model_meta,
+        sampler,
+        {
+            "dataset_sha256": data.dataset_sha256,
+            "dataset_seeds": data.dataset_seeds,
+            "eval_defaults": recipe.eval.model_dump(),
+            "train_steps": result.steps,
+            "distill": distill_settings,
+            "teacher": {
+                "path": str(teacher_path),
+                "method": teacher_meta["method"],
+                "sampler": teacher_meta["sampler"],
+            },
+            "success_definition": data.spec.metadata.get("success_definition"),
+        },
+    )
+    out_tensors = {f"model.{k}": v for k, v in result.ema.state_dict().items()}
+    out_tensors.update(normalizer.state_tensors())
+    save_policy(run_dir / "policy.safetensors", out_tensors, meta)
+    summary = {
+        "stage": "distill",
+        "method": meta["method"],
+        "variant": cfg.variant,
+        "run_dir": str(run_dir),
+        "policy": str(run_dir / "policy.safetensors"),
+        "teacher": str(teacher_path),
+        "steps": result.steps,
+        "final_loss": result.final_loss,
+        "samples_per_second": result.samples_per_second,
+        "world_size": result.world_size,
+        "resumed_from": result.resumed_from,
+        "seconds": time.time() - started,
+    }
+    atomic_write_json(
+        run_dir / "manifest.json",
+        manifest(recipe.resolved(), stage="distill", summary=summary, distill=distill_settings),
+    )
+    return summary

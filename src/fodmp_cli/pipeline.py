@@ -1,0 +1,171 @@
+"""``fodmp run``: collect -> train-teacher -> distill -> eval, skipping stages whose outputs are current.
+
+Each stage's cache key is a digest of the recipe sections it depends on, chained through the stages
+before it (a changed ``env`` re-runs everything; a changed ``distill`` re-runs only distill and its eval).
+A stamp ``fodmp-stage.json`` beside each stage's output records the key when the stage starts and marks it
+complete when it ends, so an interrupted stage with an unchanged key resumes instead of restarting, and a
+stage whose key changed starts over from scratch (its old outputs are derived data and are replaced).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from fodmp_cli.artifacts import atomic_write_json
+from fodmp_cli.errors import UserError
+from fodmp_cli.recipe import Recipe
+
+STAMP = "fodmp-stage.json"
+#: recipe sections each stage depends on (besides the stages before it)
+STAGE_SECTIONS: dict[str, list[str]] = {
+    "collect": ["seed", "env", "data"],
+    "train-teacher": ["decoder", "horizon", "teacher"],
+    "distill": ["distill"],
+    "eval": ["eval"],
+}
+
+
+def stage_keys(recipe: Recipe) -> dict[str, str]:
+    keys, previous = {}, ""
+    for stage, sections in STAGE_SECTIONS.items():
+        previous = hashlib.sha256((previous + recipe.section_digest(sections)).encode()).hexdigest()
+        keys[stage] = previous
+    return keys
+
+
+def _stamp_path(output: Path) -> Path:
+    # A zarr store is a directory too; the stamp sits beside it so it never touches the store's layout.
+    return output.with_name(output.name + "." + STAMP) if output.suffix == ".zarr" else output / STAMP
+
+
+def read_stamp(output: Path) -> dict[str, Any] | None:
+    path = _stamp_path(output)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _write_stamp(output: Path, key: str, complete: bool, result: dict[str, Any] | None = None) -> None:
+    path = _stamp_path(output)
+    atomic_write_json(path, {"key": key, "complete": complete, "result": result})
+
+
+def _log(message: str, quiet: bool) -> None:
+    if not quiet:
+        print(f"fodmp run: {message}", file=sys.stderr, flush=True)
+
+
+def run_stage(
+    name: str, output: Path, key: str, quiet: bool, body: Callable[[bool], dict[str, Any]]
+) -> tuple[dict[str, Any], str]:
+    """Run ``body(resume)`` unless ``output`` is complete for ``key``; returns (result, what happened)."""
+    stamp = read_stamp(output)
+    if stamp and stamp.get("key") == key and stamp.get("complete") and output.exists():
+        _log(f"{name}: up to date ({output})", quiet)
+        return stamp.get("result") or {}, "skipped"
+    resume = bool(stamp and stamp.get("key") == key and output.exists())
+    if output.exists() and not resume:
+        _log(f"{name}: inputs changed, replacing {output}", quiet)
+        shutil.rmtree(output) if output.is_dir() else output.unlink()
+    _log(f"{name}: {'resuming' if resume else 'running'} -> {output}", quiet)
+    _write_stamp(output, key, complete=False)
+    result = body(resume)
+    _write_stamp(output, key, complete=True, result=result)
+    return result, "resumed" if resume else "ran"
+
+
+def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> dict[str, Any]:
+    from fodmp_cli import registry
+    from fodmp_cli.collect import collect
+    from fodmp_cli.distill import distill
+    from fodmp_cli.evaluate import evaluate
+    from fodmp_cli.teacher import train_teacher
+
+    plugin = registry.load_env(recipe.env.name)(recipe.env_config)
+    if plugin.suite():
+        raise UserError(
+            f"fodmp run needs a single-task recipe; {recipe.env.name} names a suite: run each task's recipe"
+        )
+    keys = stage_keys(recipe)
+    data_path = recipe.path(recipe.data.path)
+    teacher_dir = recipe.path(recipe.teacher.run_dir)
+    student_dir = recipe.path(recipe.distill.run_dir)
+    report: dict[str, Any] = {"recipe": recipe.name, "stages": {}}
+
+    def record(stage: str, result: dict[str, Any], how: str) -> None:
+        report["stages"][stage] = {"status": how, **{k: v for k, v in result.items() if not isinstance(v, dict | list)}}
+
+    result, how = run_stage(
+        "collect", data_path, keys["collect"], quiet, lambda resume: collect(recipe, resume=resume, quiet=quiet)
+    )
+    record("collect", result, how)
+    result, how = run_stage(
+        "train-teacher",
+        teacher_dir,
+        keys["train-teacher"],
+        quiet,
+        lambda resume: train_teacher(recipe, resume=resume, device=device, quiet=quiet),
+    )
+    record("train-teacher", result, how)
+    result, how = run_stage(
+        "distill",
+        student_dir,
+        keys["distill"],
+        quiet,
+        lambda resume: distill(recipe, resume=resume, device=device, quiet=quiet),
+    )
+    record("distill", result, how)
+    evals = {}
+    for label, run_dir in (("teacher", teacher_dir), ("student", student_dir)):
+        eval_path = run_dir / "eval.json"
+        stamp_key = keys["eval"]
+        previous = _read_json(eval_path)
+        if previous is not None and previous.get("stage_key") == stamp_key:
+            _log(f"eval {label}: up to date ({eval_path})", quiet)
+            evals[label] = previous
+            continue
+        _log(f"eval {label}: running -> {eval_path}", quiet)
+        rep = evaluate(
+            run_dir,
+            episodes=recipe.eval.episodes,
+            seed=recipe.eval.seed,
+            workers=recipe.eval.workers,
+            max_steps=recipe.eval.max_steps,
+            out=None,
+            quiet=quiet,
+        )
+        rep["stage_key"] = stamp_key
+        atomic_write_json(eval_path, rep)
+        evals[label] = rep
+    report["eval"] = {
+        label: {
+            k: rep[k]
+            for k in (
+                "method",
+                "episodes",
+                "success_rate",
+                "success_ci95",
+                "mean_score",
+                "network_calls_per_plan",
+                "latency_ms",
+                "smoothness",
+            )
+        }
+        for label, rep in evals.items()
+    }
+    report["speedup_p50"] = evals["teacher"]["latency_ms"]["p50"] / max(evals["student"]["latency_ms"]["p50"], 1e-9)
+    return report
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None

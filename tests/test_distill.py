@@ -1,0 +1,163 @@
+"""Consistency distillation: the boundary condition, and one-step samples matching the teacher's."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from fodmp_cli.data.windows import Windows
+from fodmp_cli.denoiser import build_denoiser
+from fodmp_cli.diffusion import geometric_sigmas
+from fodmp_cli.distill import ConsistencyDistillationTask, build_student, pseudo_huber
+from fodmp_cli.recipe import DistillSection
+from fodmp_cli.train import TrainSettings, train
+
+STEPS = 8
+
+
+def model_meta(variant: str = "trajectory", parametrization: str = "teacher_init", decoder: str = "prodmp") -> dict:
+    config = {"num_basis": 4} if decoder == "prodmp" else {}
+    return {
+        "decoder": {"name": decoder, "config": config},
+        "grid": {"dt": 0.1, "steps": STEPS},
+        "dof": 1,
+        "obs_steps": 1,
+        "obs_dim": 1,
+        "network": {
+            "kind": "mlp",
+            "width": 64,
+            "depth": 2,
+            "heads": 1,
+            "ff_mult": 1,
+            "dropout": 0.0,
+            "sigma_embedding": 16,
+        },
+        "precond": {"kind": "edm" if decoder == "chunk" else "mpd", "sigma_data": 0.5},
+        "student": {
+            "variant": variant,
+            "parametrization": parametrization,
+            "sigma_min": 0.05,
+            "sigma_max": 5.0,
+            "sigma_data": 0.5,
+            "carries_teacher": False,
+        },
+    }
+
+
+@pytest.mark.parametrize("parametrization", ["teacher_init", "song"])
+@pytest.mark.parametrize("decoder", ["prodmp", "chunk"])
+def test_student_is_the_identity_at_sigma_min(parametrization: str, decoder: str) -> None:
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+    obs, y0, dy0 = (
+        torch.randn(5, 1, 1, dtype=torch.float64),
+        torch.randn(5, 1, dtype=torch.float64),
+        torch.randn(5, 1, dtype=torch.float64),
+    )
+    sigma_min = torch.full((5,), 0.05, dtype=torch.float64)
+    paper = build_student(model_meta("paper", parametrization, decoder)).double()
+    theta = torch.randn(5, paper.decoder.num_params, generator=gen, dtype=torch.float64)
+    assert torch.equal(paper(theta, obs, y0, dy0, sigma_min), theta)
+    traj_student = build_student(model_meta("trajectory", parametrization, decoder)).double()
+    x, _ = traj_student.decode(theta, y0, dy0)
+    out = traj_student(x, obs, y0, dy0, sigma_min)
+    assert torch.allclose(traj_student.decode(out, y0, dy0)[0], x, atol=1e-9)
+    # ... and not the identity above sigma_min
+    assert not torch.allclose(paper(theta, obs, y0, dy0, sigma_min * 10), theta)
+
+
+def test_pseudo_huber_is_quadratic_near_zero_and_linear_far_away() -> None:
+    small = torch.full((1, 4), 1e-5)
+    big = torch.full((1, 4), 10.0)
+    c = 0.00054 * 2
+    assert abs(float(pseudo_huber(small)) - 4e-10 / (2 * c)) < 1e-9  # |d|^2 / 2c near zero
+    assert abs(float(pseudo_huber(big)) - 20.0) < 1e-2
+
+
+def bimodal_windows(n: int, generator: torch.Generator) -> Windows:
+    """1-DoF plans from 0 that rise to +0.8 or fall to -0.8 (equal odds) along a smooth profile."""
+    sign = torch.where(torch.rand(n, generator=generator) < 0.5, -1.0, 1.0)
+    t = torch.linspace(1 / STEPS, 1, STEPS)
+    profile = 0.8 * (3 * t**2 - 2 * t**3)
+    traj = (sign.view(-1, 1) * profile.view(1, -1)).unsqueeze(-1)
+    zeros = torch.zeros(n, 1)
+    return Windows(obs=torch.zeros(n, 1, 1), traj=traj, y0=zeros, dy0=zeros.clone(), episode=torch.zeros(n))
+
+
+class _Task:
+    def __init__(self, windows: Windows) -> None:
+        self.windows = windows
+
+    def sample_batch(self, generator, batch_size, device):
+        index = torch.randint(len(self.windows), (batch_size,), generator=generator)
+        return self.windows.select(index)
+
+    def loss(self, model, batch, emas, generator):
+        sigma = torch.exp(-1.2 + 1.2 * torch.randn(batch["traj"].shape[0], generator=generator))
+        noisy = batch["traj"] + sigma.view(-1, 1, 1) * torch.randn(batch["traj"].shape, generator=generator)
+        out = model(noisy, batch["obs"], batch["y0"], batch["dy0"], sigma)
+        return ((out - batch["traj"]) ** 2).mean(), {}
+
+    def validation_loss(self, model, generator, device):
+        return None
+
+
+def settings(steps: int, lr: float, extra: dict[str, float] | None = None) -> TrainSettings:
+    return TrainSettings(
+        steps=steps,
+        batch_size=128,
+        lr=lr,
+        betas=(0.9, 0.999),
+        weight_decay=0.0,
+        warmup_steps=20,
+        grad_clip=1.0,
+        ema_decay=0.99,
+        checkpoint_every=10_000,
+        log_every=100,
+        seed=0,
+        extra_emas=extra or {},
+    )
+
+
+def end_statistics(end: torch.Tensor) -> tuple[float, float]:
+    """(fraction of plans ending above 0, mean distance of the end point to the nearest mode)."""
+    return float((end > 0).double().mean()), float((end.abs() - 0.8).abs().mean())
+
+
+def test_one_step_student_matches_teacher_distribution(tmp_path: Path) -> None:
+    gen = torch.Generator().manual_seed(0)
+    windows = bimodal_windows(512, gen)
+    torch.manual_seed(0)
+    teacher = build_denoiser(model_meta())
+    teacher = train(teacher, _Task(windows), settings(400, 3e-3), tmp_path / "teacher", quiet=True).ema.eval()
+
+    obs, zeros = torch.zeros(2000, 1, 1), torch.zeros(2000, 1)
+    sample_gen = torch.Generator().manual_seed(1)
+    params = teacher.sample(obs, zeros, zeros, geometric_sigmas(5.0, 0.05, 10).float(), "euler", sample_gen)
+    teacher_end = teacher.decode(params, zeros, zeros)[0][:, -1, 0]
+    frac, err = end_statistics(teacher_end)
+    assert 0.35 < frac < 0.65 and err < 0.25, (frac, err)  # the teacher itself has learned both modes
+
+    cfg = DistillSection(steps=400, grid_size=10, sigma_min=0.05, sigma_max=5.0, teacher_solver="heun", target_ema=0.95)
+    meta = model_meta()
+    student = build_student(meta)
+    student.net.load_state_dict(teacher.net.state_dict())
+    sampler = {"steps": 1, "grid_size": 10, "noise": "trajectory"}
+
+    def student_end(model) -> torch.Tensor:
+        p = model.plan_params(obs, zeros, zeros, sampler, torch.Generator().manual_seed(2))
+        return model.decode(p, zeros, zeros)[0][:, -1, 0]
+
+    # Untrained (teacher-initialised) student: one step from sigma_max collapses towards the mean.
+    frac0, err0 = end_statistics(student_end(student.eval()))
+    assert err0 > 0.4, (frac0, err0)
+
+    task = ConsistencyDistillationTask(windows, None, teacher, cfg)
+    trained = train(
+        student.train(), task, settings(400, 1e-3, {"target": 0.95}), tmp_path / "student", quiet=True
+    ).ema.eval()
+    frac1, err1 = end_statistics(student_end(trained))
+    # One network call now reproduces the teacher's 10-step distribution: both modes, as sharp.
+    assert 0.3 < frac1 < 0.7 and err1 < 0.25 and abs(err1 - err) < 0.1, (frac1, err1, err)
