@@ -155,15 +155,18 @@ def corner_speed(sin_half_turn: float, accel: float) -> float:
 def _braking_speed(ahead: float, v_lim: float, accel: float) -> float:
     """Top step length ``ahead`` px before a limit ``v_lim``, braking by ``accel`` per step.
 
-    Counted in whole steps: the steps ending at the limit are ``v_lim, v_lim + a, v_lim + 2a, ...``
-    (latest first) and cover ``(k + 1) v_lim + a k (k + 1) / 2`` px, so the current step may be
-    ``v_lim + k a`` for the largest ``k`` whose braking distance fits in ``ahead``.
+    Counted in steps: braking steps ``v_lim + k a, v_lim + (k - 1) a, ..., v_lim`` cover
+    ``(k + 1) v_lim + a k (k + 1) / 2`` px; solving that for ``k`` (not rounded: a whole ``k`` would
+    leave a remainder to crawl at ``v_lim``) gives a step after which the same rule asks for exactly
+    ``accel`` less, so braking is an even ramp that ends on the limit.
     """
     if math.isinf(v_lim):
         return math.inf
+    if ahead <= v_lim:
+        return v_lim
     b = v_lim + accel / 2
-    k = (-b + math.sqrt(b * b + 2 * accel * (ahead - v_lim))) / accel if ahead > v_lim else 0.0
-    return v_lim + accel * math.floor(k)
+    k = (-b + math.sqrt(b * b + 2 * accel * (ahead - v_lim))) / accel
+    return v_lim + accel * k
 
 
 def targets_along(
@@ -176,8 +179,9 @@ def targets_along(
     """Per-step targets along a world-frame polyline.
 
     Speed (px/step) ramps up by at most ``accel`` per step to ``max_speed`` and down to ``end_speed`` at
-    the end; at each corner it is capped by :func:`corner_speed`, so no step's velocity differs from the
-    previous one by more than ``2 * accel`` (a sharp turn is taken slowly). The last target is the last waypoint.
+    the end; at each corner it is capped by :func:`corner_speed`, so a step's velocity differs from the
+    previous one by about ``2 * accel`` at most (a sharp turn is taken slowly). The last target is the
+    last waypoint.
     """
     pts = [np.asarray(p, dtype=np.float64) for p in waypoints]
     keep = [pts[0]]

@@ -116,8 +116,34 @@ def manifest(resolved_recipe: Mapping[str, Any], **extra: Any) -> dict[str, Any]
     }
 
 
+#: safetensors' names for the dtypes a policy file may hold (the tensor digest hashes these names)
+SAFETENSORS_DTYPES = {
+    torch.float64: "F64", torch.float32: "F32", torch.float16: "F16", torch.bfloat16: "BF16",
+    torch.int64: "I64", torch.int32: "I32", torch.int16: "I16", torch.int8: "I8", torch.uint8: "U8",
+    torch.bool: "BOOL",
+}
+
+
+def tensors_sha256(tensors: Mapping[str, torch.Tensor]) -> str:
+    """Digest of a policy's tensors: for each name in sorted order, ``name\\n DTYPE\\n d0,d1,..\\n`` then
+    the tensor's raw little-endian bytes in C order (docs/wire-format.md spells it out for other languages)."""
+    digest = hashlib.sha256()
+    for name in sorted(tensors):
+        tensor = tensors[name].detach().cpu().contiguous()
+        dtype = SAFETENSORS_DTYPES.get(tensor.dtype, str(tensor.dtype))
+        digest.update(f"{name}\n{dtype}\n{','.join(str(d) for d in tensor.shape)}\n".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy())
+    return digest.hexdigest()
+
+
 def save_policy(path: Path, tensors: Mapping[str, torch.Tensor], meta: Mapping[str, Any]) -> None:
-    full = {"format_version": POLICY_FORMAT_VERSION, "fodmp_version": __version__, **meta}
+    # The tensor digest lets every later load detect changed weights (see load_policy_tensors).
+    full = {
+        "format_version": POLICY_FORMAT_VERSION,
+        "fodmp_version": __version__,
+        **meta,
+        "tensors_sha256": tensors_sha256(tensors),
+    }
     atomic_save_safetensors(path, tensors, metadata={METADATA_KEY: json.dumps(full, sort_keys=True)})
 
 
@@ -146,7 +172,18 @@ def read_policy_metadata(path: Path) -> dict[str, Any]:
 
 
 def load_policy_tensors(path: Path) -> dict[str, torch.Tensor]:
+    """All tensors of a policy file, checked against the metadata's ``tensors_sha256`` when it has one
+    (files written before the digest existed load unchecked)."""
     try:
-        return load_file(str(path))
+        tensors = load_file(str(path))
     except (SafetensorError, OSError, ValueError) as exc:
         raise UserError(f"{path}: cannot read tensors ({exc})") from None
+    expected = read_policy_metadata(path).get("tensors_sha256")
+    if expected is not None:
+        found = tensors_sha256(tensors)
+        if found != expected:
+            raise UserError(
+                f"{path}: tensor digest mismatch (metadata says sha256 {expected[:16]}..., the tensors hash to "
+                f"{found[:16]}...): the weights were changed or corrupted after the file was written"
+            )
+    return tensors

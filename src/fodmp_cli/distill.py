@@ -21,6 +21,7 @@ starts out as the teacher's one-step denoiser.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import os
 import time
@@ -121,10 +122,11 @@ class ConsistencyStudent(nn.Module):
         return self._denoised_params(self.teacher_net, x, obs, y0, dy0, sigma)
 
     # -- inference ------------------------------------------------------------------------------------
-    def sampling_sigmas(self, steps: int, grid_size: int) -> list[float]:
+    @functools.lru_cache(maxsize=8)  # noqa: B019 - a handful of (steps, grid) pairs per student, on the hot path
+    def sampling_sigmas(self, steps: int, grid_size: int) -> tuple[float, ...]:
         grid = karras_sigmas(self.sigma_max, self.sigma_min, grid_size)
         index = torch.linspace(0, grid_size - 1, steps + 1).round().long()[:-1]
-        return [float(grid[i]) for i in index]
+        return tuple(float(grid[i]) for i in index)
 
     @torch.no_grad()
     def plan_params(

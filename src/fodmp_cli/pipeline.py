@@ -27,8 +27,9 @@ STAGE_SECTIONS: dict[str, list[str]] = {
     "collect": ["seed", "env", "data"],
     "train-teacher": ["decoder", "horizon", "teacher"],
     "distill": ["distill"],
-    "eval": ["eval"],
 }
+#: an eval depends on the policy it scores (teacher or student) and the eval section
+EVAL_SECTIONS = ["eval"]
 
 
 def stage_keys(recipe: Recipe) -> dict[str, str]:
@@ -37,6 +38,7 @@ def stage_keys(recipe: Recipe) -> dict[str, str]:
         previous = hashlib.sha256((previous + recipe.section_digest(sections)).encode()).hexdigest()
         keys[stage] = previous
     return keys
+
 
 
 def _stamp_path(output: Path) -> Path:
@@ -123,9 +125,11 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
     )
     record("distill", result, how)
     evals = {}
-    for label, run_dir in (("teacher", teacher_dir), ("student", student_dir)):
+    eval_digest = recipe.section_digest(EVAL_SECTIONS)
+    for label, run_dir, upstream in (("teacher", teacher_dir, "train-teacher"), ("student", student_dir, "distill")):
         eval_path = run_dir / "eval.json"
-        stamp_key = keys["eval"]
+        # Each policy's eval depends on that policy and the eval section only.
+        stamp_key = hashlib.sha256((keys[upstream] + eval_digest).encode()).hexdigest()
         previous = _read_json(eval_path)
         if previous is not None and previous.get("stage_key") == stamp_key:
             _log(f"eval {label}: up to date ({eval_path})", quiet)

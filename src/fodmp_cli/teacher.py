@@ -51,20 +51,23 @@ def load_training_data(recipe: Recipe, store_path: Path, normalizer: Normalizer 
     """Read the dataset, split by episode, normalize with training statistics and cut windows."""
     from fodmp_cli.data.replay_buffer import ReplayBuffer
 
-    if not store_path.exists():
-        raise UserError(f"{store_path}: dataset not found; run `fodmp collect` first or pass --data")
-    buffer = ReplayBuffer.open(store_path)
-    stored_env = (buffer.attrs or {}).get("env", {})
-    stored_name = stored_env.get("name") if isinstance(stored_env, dict) else None
-    if stored_name is not None and stored_name != recipe.env.name:
-        raise UserError(
-            f"{store_path}: dataset was collected with env {stored_name!r}, the recipe names {recipe.env.name!r}"
-        )
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
     if plugin.suite():
         raise UserError(
             f"recipe {recipe.name!r} names a suite of tasks; training and distillation take one task per recipe "
             "(collect the suite at once, then train each task's own recipe)"
+        )
+    if not store_path.exists():
+        raise UserError(f"{store_path}: dataset not found; run `fodmp collect` first or pass --data")
+    try:
+        buffer = ReplayBuffer.open(store_path)
+    except ValueError as exc:
+        raise UserError(f"{store_path}: {exc}") from None
+    stored_env = (buffer.attrs or {}).get("env", {})
+    stored_name = stored_env.get("name") if isinstance(stored_env, dict) else None
+    if stored_name is not None and stored_name != recipe.env.name:
+        raise UserError(
+            f"{store_path}: dataset was collected with env {stored_name!r}, the recipe names {recipe.env.name!r}"
         )
     spec = plugin.spec()
     try:

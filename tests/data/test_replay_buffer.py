@@ -180,11 +180,13 @@ def write_dp_pusht_store(path: Path, lengths: list[int]) -> np.ndarray:
         "action": state[:, :2].copy(),
         "n_contacts": rng.integers(0, 3, (n, 1)).astype(np.float32),
     }.items():
-        array = data.create_array(key, shape=value.shape, chunks=(100, *value.shape[1:]), dtype=value.dtype,
-                                  compressors=codec)
+        array = data.create_array(
+            key, shape=value.shape, chunks=(100, *value.shape[1:]), dtype=value.dtype, compressors=codec
+        )
         array[:] = value
-    ends = root.require_group("meta").create_array("episode_ends", shape=(len(lengths),), dtype="int64",
-                                                   compressors=codec)
+    ends = root.require_group("meta").create_array(
+        "episode_ends", shape=(len(lengths),), dtype="int64", compressors=codec
+    )
     ends[:] = np.cumsum(lengths)
     return state
 
@@ -241,8 +243,9 @@ def test_append_validation(tmp_path: Path) -> None:
     with pytest.raises(ReplayBufferError, match="per-step shape"):
         writer.append({**episode, "state": np.zeros((3, 4))}, seed=1, success=True, success_step=0, attempt=1)
     with pytest.raises(ReplayBufferError, match="is not numeric"):
-        writer.append({**episode, "action": np.zeros((3, 2), dtype=complex)}, seed=1, success=True,
-                      success_step=0, attempt=1)
+        writer.append(
+            {**episode, "action": np.zeros((3, 2), dtype=complex)}, seed=1, success=True, success_step=0, attempt=1
+        )
     with pytest.raises(ReplayBufferError, match="already decided"):
         writer.append(episode, seed=1, success=True, success_step=0, attempt=0)
     writer.record_dropped(1, 1234)

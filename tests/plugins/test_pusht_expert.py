@@ -67,10 +67,9 @@ def test_expert_targets_are_smooth() -> None:
     actions, *_ = _rollout(0)
     steps = np.linalg.norm(np.diff(actions, axis=0), axis=1)
     assert steps.max() <= speed + 1e-6
+    # the change of the per-step target velocity stays within the acceleration and corner limits
     turns = np.linalg.norm(np.diff(actions, n=2, axis=0), axis=1)
-    # velocity changes stay bounded (acceleration and corner limits), far below a jump across the table
-    assert np.percentile(turns, 95) <= 2 * plugin.cfg.expert_accel + 1e-6
-    assert turns.max() <= speed
+    assert turns.max() <= 2 * plugin.cfg.expert_accel + 1e-6
 
 
 def test_expert_never_changes_the_env_state() -> None:

@@ -23,6 +23,7 @@ class Normalizer:
             raise ValueError(f"normalizer offsets {sorted(offsets)} and scales {sorted(scales)} differ")
         self.offsets = {k: v.detach().to(torch.float64) for k, v in offsets.items()}
         self.scales = {k: v.detach().to(torch.float64) for k, v in scales.items()}
+        self._cache: dict[tuple[str, torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
         for key, scale in self.scales.items():
             if not torch.all(torch.isfinite(scale)) or torch.any(scale <= 0):
                 raise ValueError(f"normalizer scale for {key!r} must be finite and positive")
@@ -49,10 +50,19 @@ class Normalizer:
     def _get(self, key: str, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if key not in self.offsets:
             raise KeyError(f"normalizer has no field {key!r}; it knows {self.keys}")
-        offset, scale = self.offsets[key], self.scales[key]
-        if like.shape[-1] != offset.shape[-1]:
-            raise ValueError(f"{key!r} has {like.shape[-1]} columns, the normalizer expects {offset.shape[-1]}")
-        return offset.to(like.device, like.dtype), scale.to(like.device, like.dtype)
+        if like.shape[-1] != self.offsets[key].shape[-1]:
+            raise ValueError(
+                f"{key!r} has {like.shape[-1]} columns, the normalizer expects {self.offsets[key].shape[-1]}"
+            )
+        # Converted copies are cached: planning calls this on every request, on the hot path.
+        cache_key = (key, like.device, like.dtype)
+        cached = self._cache.get(cache_key)
+        if cached is None:
+            cached = self._cache[cache_key] = (
+                self.offsets[key].to(like.device, like.dtype),
+                self.scales[key].to(like.device, like.dtype),
+            )
+        return cached
 
     def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
         offset, scale = self._get(key, x)

@@ -110,8 +110,8 @@ def _check_layout(root: zarr.Group, path: Path) -> tuple[zarr.Group, zarr.Group]
     return data, meta
 
 
-def _data_rows(data: zarr.Group) -> int | None:
-    lengths = [array.shape[0] for _, array in data.arrays()]
+def _data_rows(arrays: Mapping[str, zarr.Array]) -> int | None:
+    lengths = [array.shape[0] for array in arrays.values()]
     return min(lengths) if lengths else None
 
 
@@ -129,7 +129,10 @@ class ReplayBuffer:
         # episode_ends before the data shapes: data only grows, so rows read afterwards cover every end
         # read here, even while a collect process is appending
         all_ends = np.asarray(self._meta[EPISODE_ENDS][:], dtype=np.int64)
-        self._n = committed_episodes(all_ends, _data_rows(self._data))
+        # array handles are opened once (each lookup reads metadata from disk); the view is a snapshot
+        self._arrays: dict[str, zarr.Array] = dict(sorted(self._data.arrays()))
+        self._meta_arrays: dict[str, zarr.Array] = dict(sorted(self._meta.arrays()))
+        self._n = committed_episodes(all_ends, _data_rows(self._arrays))
         self._ends = all_ends[: self._n]
 
     @classmethod
@@ -149,20 +152,20 @@ class ReplayBuffer:
 
     @property
     def keys(self) -> list[str]:
-        return sorted(name for name, _ in self._data.arrays())
+        return list(self._arrays)
 
     @property
     def meta_keys(self) -> list[str]:
-        return sorted(name for name, _ in self._meta.arrays())
+        return list(self._meta_arrays)
 
     @property
     def shapes(self) -> dict[str, tuple[int, ...]]:
         """Per-step shape of each data key (without the time axis)."""
-        return {key: tuple(self._data[key].shape[1:]) for key in self.keys}
+        return {key: tuple(array.shape[1:]) for key, array in self._arrays.items()}
 
     @property
     def dtypes(self) -> dict[str, np.dtype]:
-        return {key: np.dtype(self._data[key].dtype) for key in self.keys}
+        return {key: np.dtype(array.dtype) for key, array in self._arrays.items()}
 
     @property
     def n_episodes(self) -> int:
@@ -191,28 +194,26 @@ class ReplayBuffer:
     def episode(self, index: int) -> dict[str, np.ndarray]:
         """Every data key's rows of episode ``index`` (negative counts from the end)."""
         rows = self.episode_slice(index)
-        return {key: np.asarray(self._data[key][rows]) for key in self.keys}
+        return {key: np.asarray(array[rows]) for key, array in self._arrays.items()}
 
     def rows(self, key: str, start: int, stop: int) -> np.ndarray:
         """Rows ``start:stop`` of ``data/<key>``, clipped to the committed steps."""
-        if key not in self._data:
+        if key not in self._arrays:
             raise KeyError(f"{self.path} has no data/{key}; keys: {', '.join(self.keys)}")
         stop = min(stop, self.n_steps)
-        return np.asarray(self._data[key][start:stop])
+        return np.asarray(self._arrays[key][start:stop])
 
     def array(self, key: str) -> np.ndarray:
         """All committed rows of ``data/<key>``."""
-        if key not in self._data:
-            raise KeyError(f"{self.path} has no data/{key}; keys: {', '.join(self.keys)}")
-        return np.asarray(self._data[key][: self.n_steps])
+        return self.rows(key, 0, self.n_steps)
 
     def meta(self, name: str) -> np.ndarray | None:
         """A per-episode ``meta/<name>`` array over the committed episodes, or None if absent."""
-        if name not in self._meta:
+        if name not in self._meta_arrays:
             return None
         if name == EPISODE_ENDS:
             return self.episode_ends
-        values = np.asarray(self._meta[name][: self._n])
+        values = np.asarray(self._meta_arrays[name][: self._n])
         if len(values) < self._n:
             raise ReplayBufferError(f"{self.path}: meta/{name} has {len(values)} entries for {self._n} episodes")
         return values
@@ -250,10 +251,13 @@ class ReplayBufferWriter:
         self.path = path
         self.repair = repair
         self._root = root
-        self._data, self._meta = _check_layout(root, path)
-        self._ends = np.asarray(self._meta[EPISODE_ENDS][:], dtype=np.int64)
-        self._success = np.asarray(self._meta["episode_success"][: len(self._ends)], dtype=bool)
-        attempts = np.asarray(self._meta["episode_attempt"][: len(self._ends)], dtype=np.int64)
+        self._data, meta = _check_layout(root, path)
+        # handles opened once: every group lookup would read the array's metadata from disk again
+        self._arrays: dict[str, zarr.Array] = dict(self._data.arrays())
+        self._meta_arrays: dict[str, zarr.Array] = dict(meta.arrays())
+        self._ends = np.asarray(self._meta_arrays[EPISODE_ENDS][:], dtype=np.int64)
+        self._success = np.asarray(self._meta_arrays["episode_success"][: len(self._ends)], dtype=bool)
+        attempts = np.asarray(self._meta_arrays["episode_attempt"][: len(self._ends)], dtype=np.int64)
         dropped = [int(a) for a, _ in root.attrs.get(DROPPED_ATTR, [])]
         self._next_attempt = max([int(attempts.max()) + 1 if len(attempts) else 0, *(a + 1 for a in dropped)])
 
@@ -297,7 +301,7 @@ class ReplayBufferWriter:
             raise ReplayBufferError(f"{path}: missing meta array(s) {', '.join(missing)}")
         ends_array = meta[EPISODE_ENDS]
         all_ends = np.asarray(ends_array[:], dtype=np.int64)
-        n = committed_episodes(all_ends, _data_rows(data))
+        n = committed_episodes(all_ends, _data_rows(dict(data.arrays())))
         rows = int(all_ends[n - 1]) if n else 0
         for name in EPISODE_META:
             if meta[name].shape[0] < n:
@@ -354,15 +358,15 @@ class ReplayBufferWriter:
         length = next(iter(lengths.values()))
         if length < 1 or any(n != length for n in lengths.values()):
             raise ReplayBufferError(f"episode arrays need one common, non-zero length, got {lengths}")
-        stored = sorted(name for name, _ in self._data.arrays())
+        stored = sorted(self._arrays)
         if self.n_episodes and stored != sorted(arrays):
             raise ReplayBufferError(f"episode keys {sorted(arrays)} differ from the store's data keys {stored}")
         out = {}
         for key, array in arrays.items():
             if array.dtype.kind not in "biuf":
                 raise ReplayBufferError(f"data/{key}: dtype {array.dtype} is not numeric")
-            if key in self._data:
-                target = self._data[key]
+            if key in self._arrays:
+                target = self._arrays[key]
                 if tuple(target.shape[1:]) != array.shape[1:]:
                     raise ReplayBufferError(
                         f"data/{key}: per-step shape {array.shape[1:]} differs from the store's "
@@ -393,12 +397,12 @@ class ReplayBufferWriter:
         length, arrays = self._validate(episode)
         start, n = self.n_steps, self.n_episodes
         for key, values in arrays.items():
-            if key not in self._data:
+            if key not in self._arrays:
                 chunks = (_chunk_rows(values.shape[1:], values.dtype), *values.shape[1:])
-                self._data.create_array(
+                self._arrays[key] = self._data.create_array(
                     key, shape=(0, *values.shape[1:]), chunks=chunks, dtype=values.dtype, compressors=_COMPRESSOR
                 )
-            target = self._data[key]
+            target = self._arrays[key]
             if target.shape[0] != start:  # leftovers of an uncommitted first append
                 target.resize((start, *target.shape[1:]))
             self._grow(target, values, start)
@@ -409,9 +413,9 @@ class ReplayBufferWriter:
             "episode_attempt": attempt,
         }
         for name, value in per_episode.items():
-            self._grow(self._meta[name], np.asarray([value], dtype=EPISODE_META[name]), n)
+            self._grow(self._meta_arrays[name], np.asarray([value], dtype=EPISODE_META[name]), n)
         end = start + length
-        self._grow(self._meta[EPISODE_ENDS], np.asarray([end], dtype=np.int64), n)  # the commit point
+        self._grow(self._meta_arrays[EPISODE_ENDS], np.asarray([end], dtype=np.int64), n)  # the commit point
         self._ends = np.append(self._ends, end)
         self._success = np.append(self._success, bool(success))
         self._next_attempt = attempt + 1

@@ -1,0 +1,135 @@
+"""The paper's Table I on this machine: DP, ManiCM-style, MPD and FODMP side by side, same data, same seeds.
+
+For each recipe: one dataset (collect), then for each decoder (chunk -> DP/ManiCM, prodmp -> MPD/FODMP) a teacher
+and its distilled student, each evaluated on the same held-out seeds. Writes JSON and a markdown table.
+
+    python benchmarks/methods.py --recipes recipes/metaworld-push.yaml recipes/metaworld-reach.yaml \
+        --episodes 50 --out benchmarks/results/methods.json
+
+Stages that are already complete (same recipe sections) are reused, so an interrupted benchmark resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from fodmp_cli.collect import collect
+from fodmp_cli.distill import distill
+from fodmp_cli.evaluate import evaluate
+from fodmp_cli.pipeline import run_stage, stage_keys
+from fodmp_cli.recipe import load_recipe
+from fodmp_cli.teacher import train_teacher
+
+DECODERS = {"chunk": ("dp", "manicm"), "prodmp": ("mpd", "fodmp")}
+
+
+def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
+    rows = []
+    base = load_recipe(path, args.set or [])
+    data_path = base.path(base.data.path)
+    run_stage(
+        "collect",
+        data_path,
+        stage_keys(base)["collect"],
+        args.quiet,
+        lambda resume: collect(base, resume=resume, quiet=args.quiet),
+    )
+    for decoder, (teacher_name, student_name) in DECODERS.items():
+        overrides = [
+            *(args.set or []),
+            f"decoder.name={decoder}",
+            f"teacher.run_dir=runs/{{name}}/{teacher_name}",
+            f"distill.run_dir=runs/{{name}}/{student_name}",
+        ]
+        recipe = load_recipe(path, overrides)
+        keys = stage_keys(recipe)
+        teacher_dir, student_dir = recipe.path(recipe.teacher.run_dir), recipe.path(recipe.distill.run_dir)
+        t0 = time.time()
+        run_stage(
+            "train-teacher",
+            teacher_dir,
+            keys["train-teacher"],
+            args.quiet,
+            lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=args.quiet),
+        )
+        t1 = time.time()
+        run_stage(
+            "distill",
+            student_dir,
+            keys["distill"],
+            args.quiet,
+            lambda resume, r=recipe: distill(r, resume=resume, quiet=args.quiet),
+        )
+        t2 = time.time()
+        for label, run_dir, seconds in (("teacher", teacher_dir, t1 - t0), ("student", student_dir, t2 - t1)):
+            report = evaluate(
+                run_dir,
+                episodes=args.episodes,
+                seed=recipe.eval.seed,
+                workers=args.workers,
+                max_steps=recipe.eval.max_steps,
+                quiet=args.quiet,
+            )
+            rows.append(
+                {
+                    "recipe": recipe.name,
+                    "env": report["env"],
+                    "method": report["method"],
+                    "role": label,
+                    "success_rate": report["success_rate"],
+                    "success_ci95": report["success_ci95"],
+                    "mean_score": report["mean_score"],
+                    "episodes": report["episodes"],
+                    "network_calls_per_plan": report["network_calls_per_plan"],
+                    "latency_p50_ms": report["latency_ms"]["p50"],
+                    "latency_p99_ms": report["latency_ms"]["p99"],
+                    "mean_squared_jerk": report["smoothness"]["mean_squared_jerk"],
+                    "seam_accel": report["smoothness"]["seam_accel"],
+                    "train_seconds_this_call": seconds,
+                    "seeds": [report["seeds"][0], report["seeds"][-1]],
+                    "model_sha256": report["model_sha256"],
+                }
+            )
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [
+        "| recipe | method | success | 95% CI | score | calls/plan | p50 ms | p99 ms | jerk |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['recipe']} | {r['method']} | {r['success_rate']:.0%} | {r['success_ci95'][0]:.0%}-"
+            f"{r['success_ci95'][1]:.0%} | {r['mean_score']:.3f} | {r['network_calls_per_plan']} | "
+            f"{r['latency_p50_ms']:.2f} | {r['latency_p99_ms']:.2f} | {r['mean_squared_jerk']:.3g} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--recipes", nargs="+", required=True)
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--set", action="append", help="recipe override applied to every recipe")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/methods.json"))
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args()
+    started = time.time()
+    rows = [row for path in args.recipes for row in one_recipe(path, args)]
+    result = {"rows": rows, "seconds": time.time() - started, "overrides": args.set or []}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2))
+    args.out.with_suffix(".md").write_text(markdown(rows) + "\n")
+    print(json.dumps(result, indent=2))
+    print(markdown(rows), file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""The tiny MetaWorld recipe end to end: collect, train-teacher, distill, eval and the `fodmp run` cache."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+from fodmp_cli.artifacts import read_policy_metadata
+from fodmp_cli.cli import main
+from fodmp_cli.pipeline import _stamp_path
+
+RECIPE = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
+EVAL_KEYS = {"method", "env", "episodes", "success_rate", "mean_score", "sampler_steps", "latency_ms", "seeds"}
+
+
+def cli_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
+    capsys.readouterr()
+    code = main([*args, "--json", "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    return json.loads(out)
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("tiny")
+
+
+def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(workdir)
+    collected = cli_json(capsys, "collect", RECIPE, "--out", "stages/data.zarr")
+    assert collected["episodes"] == 4
+    teacher = cli_json(capsys, "train-teacher", RECIPE, "--data", "stages/data.zarr", "--out", "stages/teacher")
+    assert teacher["method"] == "mpd" and teacher["steps"] == 30
+    meta = read_policy_metadata(Path("stages/teacher/policy.safetensors"))
+    assert meta["kind"] == "teacher" and meta["control_dt"] > 0 and meta["horizon"]["pred"] == 16
+    report = cli_json(capsys, "eval", "stages/teacher", "--episodes", "2")
+    assert set(report) >= EVAL_KEYS
+    assert report["episodes"] == 2 and 0.0 <= report["success_rate"] <= 1.0
+    assert report["sampler_steps"] == 10 and report["latency_ms"]["p50"] > 0
+    assert min(report["seeds"]) >= 1_000_000  # disjoint from collection seeds (all below 999_983)
+    assert Path("stages/teacher/eval.json").exists()
+    again = cli_json(capsys, "eval", "stages/teacher", "--episodes", "2")
+    assert again["successes_by_seed"] == report["successes_by_seed"]
+    assert again["mean_score"] == report["mean_score"]  # same seeds, same plans
+    student = cli_json(
+        capsys,
+        "distill",
+        RECIPE,
+        "--teacher",
+        "stages/teacher",
+        "--data",
+        "stages/data.zarr",
+        "--out",
+        "stages/student",
+    )
+    assert student["method"] == "fodmp" and student["variant"] == "trajectory"
+    student_report = cli_json(capsys, "eval", "stages/student", "--episodes", "2")
+    assert student_report["network_calls_per_plan"] == 1 and student_report["kind"] == "student"
+
+
+def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
+    workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(workdir)
+    first = cli_json(capsys, "run", RECIPE)
+    assert [s["status"] for s in first["stages"].values()] == ["ran", "ran", "ran"]
+    assert set(first["eval"]) == {"teacher", "student"}
+    assert first["eval"]["student"]["network_calls_per_plan"] == 1
+    second = cli_json(capsys, "run", RECIPE)
+    assert [s["status"] for s in second["stages"].values()] == ["skipped", "skipped", "skipped"]
+    # A changed distill section re-runs distill only.
+    third = cli_json(capsys, "run", RECIPE, "--set", "distill.steps=20")
+    assert [s["status"] for s in third["stages"].values()] == ["skipped", "skipped", "ran"]
+    # An interrupted stage (stamp written, not complete) with unchanged inputs resumes.
+    stamp = _stamp_path(Path("runs/metaworld-reach-tiny/student"))
+    data = json.loads(stamp.read_text())
+    stamp.write_text(json.dumps({**data, "complete": False}))
+    fourth = cli_json(capsys, "run", RECIPE, "--set", "distill.steps=20")
+    assert fourth["stages"]["distill"]["status"] == "resumed"
+
+
+def test_stage_errors_exit_2(
+    workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(workdir)
+    assert main(["train-teacher", RECIPE, "--data", "missing.zarr", "--quiet"]) == 2
+    assert "dataset not found" in capsys.readouterr().err
+    assert main(["eval", "no-such-run"]) == 2
+    assert "no such run directory" in capsys.readouterr().err
+    assert main(["distill", RECIPE, "--teacher", "no-such-run", "--quiet"]) == 2
+    suite = str(REPO / "recipes" / "metaworld-easy.yaml")
+    assert main(["train-teacher", suite, "--quiet"]) == 2
+    assert "suite" in capsys.readouterr().err
