@@ -89,6 +89,12 @@ class OptimSection(Section):
     grad_clip: float = Field(1.0, gt=0)
 
 
+class DistillOptimSection(OptimSection):
+    """Distillation's optimizer: a lower default learning rate, kept when a recipe sets only other fields."""
+
+    lr: float = Field(3e-4, gt=0)
+
+
 class TeacherSection(Section):
     run_dir: str = "runs/{name}/teacher"
     steps: int = Field(4000, ge=1, description="optimizer steps")
@@ -119,7 +125,7 @@ class DistillSection(Section):
     )
     steps: int = Field(8000, ge=1)
     batch_size: int = Field(256, ge=1)
-    optim: OptimSection = OptimSection(lr=3e-4)
+    optim: DistillOptimSection = DistillOptimSection()
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the student used for evaluation")
     target_ema: float = Field(0.95, ge=0.0, lt=1.0, description="mu of the target network phi^-")
     checkpoint_every: int = Field(500, ge=1)

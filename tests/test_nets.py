@@ -1,0 +1,73 @@
+"""Parameter networks: shapes, gradients, noise conditioning, and the transformer's causal structure."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from fodmp_cli.nets import NetShapes, build_network
+
+SHAPES = NetShapes(pred_steps=6, dof=3, obs_steps=2, obs_dim=5, num_params=20)
+SIZES = {"width": 32, "depth": 2, "heads": 4, "ff_mult": 2, "sigma_embedding": 16, "dropout": 0.0}
+
+
+def inputs(batch: int = 4) -> tuple[torch.Tensor, ...]:
+    gen = torch.Generator().manual_seed(0)
+    return (
+        torch.randn(batch, 6, 3, generator=gen),
+        torch.randn(batch, 2, 5, generator=gen),
+        torch.randn(batch, 6, generator=gen),
+        torch.randn(batch, generator=gen),
+    )
+
+
+@pytest.mark.parametrize("kind", ["mlp", "transformer"])
+def test_output_shape_and_gradients_reach_every_input(kind: str) -> None:
+    torch.manual_seed(0)
+    net = build_network(kind, SHAPES, **SIZES)
+    x, obs, state, c_noise = inputs()
+    for t in (x, obs, state):
+        t.requires_grad_(True)
+    out = net(x, obs, state, c_noise)
+    assert out.shape == (4, 20)
+    out.square().sum().backward()
+    for name, t in (("x", x), ("obs", obs), ("state", state)):
+        assert t.grad is not None and float(t.grad.abs().sum()) > 0, name
+    assert all(p.grad is not None for p in net.parameters() if p.requires_grad)
+
+
+@pytest.mark.parametrize("kind", ["mlp", "transformer"])
+def test_noise_level_changes_the_output(kind: str) -> None:
+    torch.manual_seed(0)
+    net = build_network(kind, SHAPES, **SIZES)
+    # FiLM layers start at zero: perturb them so the test checks the wiring, not the initialisation.
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    x, obs, state, _ = inputs()
+    a = net(x, obs, state, torch.full((4,), -1.0))
+    b = net(x, obs, state, torch.full((4,), 0.5))
+    assert not torch.allclose(a, b)
+
+
+def test_transformer_trajectory_tokens_are_causal() -> None:
+    """Token t of the decoder sees trajectory tokens <= t only; the head reads the last token."""
+    torch.manual_seed(0)
+    net = build_network("transformer", SHAPES, **SIZES).eval()
+    x, obs, state, c_noise = inputs(1)
+    captured = {}
+    net.decoder.register_forward_hook(lambda m, i, o: captured.__setitem__("h", o))
+    net(x, obs, state, c_noise)
+    first = captured["h"][0, 0].clone()
+    x2 = x.clone()
+    x2[0, 3:] += 1.0  # change later tokens only
+    net(x2, obs, state, c_noise)
+    assert torch.allclose(captured["h"][0, 0], first, atol=1e-6)
+    assert not torch.allclose(captured["h"][0, -1], first)
+
+
+def test_bad_sizes_are_refused() -> None:
+    with pytest.raises(ValueError, match="divisible"):
+        build_network("transformer", SHAPES, **{**SIZES, "heads": 5})
+    with pytest.raises(ValueError, match="unknown network kind"):
+        build_network("cnn", SHAPES, **SIZES)
