@@ -23,7 +23,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_process_data_parallel_teacher(tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001
+def test_two_process_data_parallel_teacher(tmp_path: Path, monkeypatch, capsys) -> None:
     monkeypatch.chdir(tmp_path)
     assert main(["collect", RECIPE, "--out", "data.zarr", "--quiet"]) == 0
     env = dict(os.environ, OMP_NUM_THREADS="1")
