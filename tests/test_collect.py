@@ -275,11 +275,6 @@ def test_cli_json_summary_and_exit_codes(tmp_path: Path, toy_env: Path, capsys: 
     assert "only 0 of 1 episodes succeeded" in capsys.readouterr().err
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cli.main() imports click for usage errors, but typer 0.29 vendors click (typer._click): "
-    "fix in src/fodmp_cli/cli.py",
-)
 def test_cli_usage_error_is_exit_code_2(tmp_path: Path, toy_env: Path) -> None:
     assert main(["collect", str(write_recipe(tmp_path)), "--episodes", "0"]) == 2
 

@@ -125,8 +125,8 @@ SAFETENSORS_DTYPES = {
 
 
 def tensors_sha256(tensors: Mapping[str, torch.Tensor]) -> str:
-    """Digest of a policy's tensors: for each name in sorted order, ``name\\n DTYPE\\n d0,d1,..\\n`` then
-    the tensor's raw little-endian bytes in C order (docs/wire-format.md spells it out for other languages)."""
+    """sha256 over the tensors in name order: per tensor the line ``{name}\\n{DTYPE}\\n{d0},{d1},...\\n``
+    then its raw little-endian bytes in C order (docs/wire-format.md spells it out for other languages)."""
     digest = hashlib.sha256()
     for name in sorted(tensors):
         tensor = tensors[name].detach().cpu().contiguous()

@@ -90,11 +90,8 @@ register_all(app)
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: run the typer app, turning known errors into messages and exit codes."""
     try:
-        app(args=argv, standalone_mode=False)
-    except UserError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        return 2
-    except registry.PluginError as exc:
+        result = app(args=argv, standalone_mode=False)
+    except (UserError, registry.PluginError) as exc:
         typer.echo(f"error: {exc}", err=True)
         return 2
     except StageError as exc:
@@ -103,19 +100,23 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         return 130
-    except Exception as exc:  # click's usage errors and typer.Exit arrive here in standalone_mode=False
-        import click
-
-        if isinstance(exc, click.exceptions.Exit):
+    except Exception as exc:
+        # Usage errors (typer >= 0.2x vendors click; older releases depend on it).
+        try:
+            from click.exceptions import ClickException, UsageError
+        except ModuleNotFoundError:
+            from typer._click.exceptions import ClickException, UsageError
+        if isinstance(exc, typer.Exit):
             return exc.exit_code
-        if isinstance(exc, click.ClickException):
+        if isinstance(exc, ClickException):
             exc.show()
-            return 2 if isinstance(exc, click.UsageError) else exc.exit_code
-        if isinstance(exc, click.exceptions.Abort):
+            return 2 if isinstance(exc, UsageError) else exc.exit_code
+        if isinstance(exc, typer.Abort):
             typer.echo("aborted", err=True)
             return 1
         raise
-    return 0
+    # Outside standalone mode typer returns Ctrl-C's exit code (130) instead of raising it.
+    return result if isinstance(result, int) else 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -22,10 +22,11 @@ from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import Recipe
 
 STAMP = "fodmp-stage.json"
-#: recipe sections each stage depends on (besides the stages before it)
+#: recipe sections (or dotted fields) each stage depends on, besides the stages before it; data.workers is
+#: absent on purpose: the dataset does not depend on how many processes collected it
 STAGE_SECTIONS: dict[str, list[str]] = {
-    "collect": ["seed", "env", "data"],
-    "train-teacher": ["decoder", "horizon", "teacher"],
+    "collect": ["seed", "env", "data.path", "data.episodes", "data.keep_failures"],
+    "train-teacher": ["data.val_fraction", "decoder", "horizon", "teacher"],
     "distill": ["distill"],
 }
 #: an eval depends on the policy it scores (teacher or student) and the eval section

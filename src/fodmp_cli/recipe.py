@@ -222,9 +222,14 @@ class Recipe(Section):
         return out
 
     def section_digest(self, sections: Iterable[str]) -> str:
-        """SHA-256 over the resolved values of the named top-level sections (stage cache keys)."""
+        """SHA-256 over the resolved values of the named sections or dotted fields (stage cache keys)."""
         resolved = self.resolved()
-        chosen = {s: resolved[s] for s in sorted(sections)}
+        chosen = {}
+        for name in sorted(sections):
+            value: Any = resolved
+            for part in name.split("."):
+                value = value[part]
+            chosen[name] = value
         return hashlib.sha256(json.dumps(chosen, sort_keys=True).encode()).hexdigest()
 
 

@@ -144,6 +144,18 @@ def test_grown_but_unwritten_episode_end_is_a_torn_append(tmp_path: Path) -> Non
     assert ReplayBuffer.open(path).episode_ends.tolist() == [3, 7, 12]
 
 
+def test_interrupted_first_append_of_other_keys_is_replaced(tmp_path: Path) -> None:
+    path = tmp_path / "s.zarr"
+    ReplayBufferWriter.create(path, {})
+    root = zarr.open_group(str(path), mode="r+")
+    root["data"].create_array("stale", shape=(4, 3), dtype="float32")  # rows, but never committed
+    writer = ReplayBufferWriter.open_append(path)
+    assert writer.repair.discarded_rows == 4
+    writer.append(make_episode(2), seed=0, success=True, success_step=1, attempt=0)
+    buffer = ReplayBuffer.open(path)
+    assert buffer.keys == ["action", "keypoint", "state"] and buffer.n_episodes == 1
+
+
 def test_leftover_temporary_files_are_removed(tmp_path: Path) -> None:
     path = tmp_path / "s.zarr"
     write_store(path, [3])

@@ -98,6 +98,12 @@ def _open_group(path: Path, mode: str) -> zarr.Group:
         raise ReplayBufferError(f"{path}: not a zarr group ({exc})") from None
 
 
+def _grow(array: zarr.Array, start: int, values: np.ndarray) -> None:
+    """Grow ``array`` to ``start + len(values)`` rows and write ``values`` there."""
+    array.resize((start + len(values), *array.shape[1:]))
+    array[start : start + len(values)] = values
+
+
 def _check_layout(root: zarr.Group, path: Path) -> tuple[zarr.Group, zarr.Group]:
     missing = [name for name in ("data", "meta") if name not in root]
     if missing:
@@ -378,10 +384,6 @@ class ReplayBufferWriter:
             out[key] = array
         return length, out
 
-    def _grow(self, array: zarr.Array, values: np.ndarray, start: int) -> None:
-        array.resize((start + len(values), *array.shape[1:]))
-        array[start : start + len(values)] = values
-
     def append(
         self,
         episode: Mapping[str, np.ndarray],
@@ -396,6 +398,10 @@ class ReplayBufferWriter:
             raise ReplayBufferError(f"attempt {attempt} was already decided (next is {self._next_attempt})")
         length, arrays = self._validate(episode)
         start, n = self.n_steps, self.n_episodes
+        if n == 0:  # arrays left by an interrupted first append of other keys would never fill up
+            for key in [key for key in self._arrays if key not in arrays]:
+                del self._data[key]
+                del self._arrays[key]
         for key, values in arrays.items():
             if key not in self._arrays:
                 chunks = (_chunk_rows(values.shape[1:], values.dtype), *values.shape[1:])
@@ -405,7 +411,9 @@ class ReplayBufferWriter:
             target = self._arrays[key]
             if target.shape[0] != start:  # leftovers of an uncommitted first append
                 target.resize((start, *target.shape[1:]))
-            self._grow(target, values, start)
+        # the commit protocol: data rows, then per-episode meta, then episode_ends
+        for key, values in arrays.items():
+            _grow(self._arrays[key], start, values)
         per_episode = {
             "episode_seed": seed,
             "episode_success": bool(success),
@@ -413,9 +421,9 @@ class ReplayBufferWriter:
             "episode_attempt": attempt,
         }
         for name, value in per_episode.items():
-            self._grow(self._meta_arrays[name], np.asarray([value], dtype=EPISODE_META[name]), n)
+            _grow(self._meta_arrays[name], n, np.asarray([value], dtype=EPISODE_META[name]))
         end = start + length
-        self._grow(self._meta_arrays[EPISODE_ENDS], np.asarray([end], dtype=np.int64), n)  # the commit point
+        _grow(self._meta_arrays[EPISODE_ENDS], n, np.asarray([end], dtype=np.int64))  # the commit point
         self._ends = np.append(self._ends, end)
         self._success = np.append(self._success, bool(success))
         self._next_attempt = attempt + 1
