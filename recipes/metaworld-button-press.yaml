@@ -17,3 +17,12 @@ horizon:
   act: 8
 eval:
   episodes: 50
+# Sized for a 2-core CPU: ~13 optimizer steps/s on one thread, so ~5 minutes of teacher training.
+teacher:
+  steps: 4000
+  batch_size: 256
+  network: {kind: mlp, width: 512, depth: 3}
+  sampler: euler
+  sampler_steps: 10
+distill:
+  steps: 3000

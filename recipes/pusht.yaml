@@ -19,3 +19,13 @@ horizon:
   act: 8
 eval:
   episodes: 100
+# Sized for a 2-core CPU: ~13 optimizer steps/s on one thread, so ~20 minutes of teacher training.
+teacher:
+  steps: 15000
+  batch_size: 256
+  checkpoint_every: 1000
+  network: {kind: mlp, width: 512, depth: 3}
+  sampler: euler
+  sampler_steps: 10
+distill:
+  steps: 3000
