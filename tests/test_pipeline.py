@@ -92,6 +92,12 @@ def test_stage_errors_exit_2(
     assert main(["eval", "no-such-run"]) == 2
     assert "no such run directory" in capsys.readouterr().err
     assert main(["distill", RECIPE, "--teacher", "no-such-run", "--quiet"]) == 2
+    # `fodmp run` never deletes an output it did not make.
+    Path("foreign.zarr").mkdir(exist_ok=True)
+    (Path("foreign.zarr") / "precious").write_text("user data")
+    assert main(["run", RECIPE, "--quiet", "--set", "data.path=foreign.zarr", "--set", "name=other"]) == 2
+    assert "was not made by `fodmp run`" in capsys.readouterr().err
+    assert (Path("foreign.zarr") / "precious").read_text() == "user data"
     suite = str(REPO / "recipes" / "metaworld-easy.yaml")
     assert main(["train-teacher", suite, "--quiet"]) == 2
     assert "suite" in capsys.readouterr().err

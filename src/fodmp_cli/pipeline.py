@@ -41,7 +41,6 @@ def stage_keys(recipe: Recipe) -> dict[str, str]:
     return keys
 
 
-
 def _stamp_path(output: Path) -> Path:
     # A zarr store is a directory too; the stamp sits beside it so it never touches the store's layout.
     return output.with_name(output.name + "." + STAMP) if output.suffix == ".zarr" else output / STAMP
@@ -75,6 +74,12 @@ def run_stage(
         return stamp.get("result") or {}, "skipped"
     resume = bool(stamp and stamp.get("key") == key and output.exists())
     if output.exists() and not resume:
+        if stamp is None:
+            # Not written by `fodmp run` (or its stamp was removed): never delete what we did not make.
+            raise UserError(
+                f"{output} exists but was not made by `fodmp run` for this recipe; move it away, or point the "
+                f"recipe at another path"
+            )
         _log(f"{name}: inputs changed, replacing {output}", quiet)
         shutil.rmtree(output) if output.is_dir() else output.unlink()
     _log(f"{name}: {'resuming' if resume else 'running'} -> {output}", quiet)
