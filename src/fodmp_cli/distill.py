@@ -293,8 +293,8 @@ def distill(
     quiet: bool = False,
 ) -> dict[str, Any]:
     from fodmp_cli.evaluate import resolve_policy_path
-    from fodmp_cli.teacher import load_training_data, policy_meta
-    from fodmp_cli.train import TrainSettings, train
+    from fodmp_cli.teacher import load_training_data, policy_meta, train_settings
+    from fodmp_cli.train import train
 
     cfg = recipe.distill
     if cfg.variant == "paper" and cfg.paper_inference_noise == "standard_normal" and cfg.inference_steps > 1:
@@ -323,20 +323,7 @@ def distill(
     student.net.load_state_dict(teacher.net.state_dict())
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
-    settings = TrainSettings(
-        steps=steps or cfg.steps,
-        batch_size=cfg.batch_size,
-        lr=cfg.optim.lr,
-        betas=tuple(cfg.optim.betas),
-        weight_decay=cfg.optim.weight_decay,
-        warmup_steps=cfg.optim.warmup_steps,
-        grad_clip=cfg.optim.grad_clip,
-        ema_decay=cfg.ema_decay,
-        checkpoint_every=cfg.checkpoint_every,
-        val_every=cfg.checkpoint_every,
-        seed=recipe.seed,
-        extra_emas={"target": cfg.target_ema},
-    )
+    settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
     task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg)
     run_dir = out or recipe.path(cfg.run_dir)
     try:

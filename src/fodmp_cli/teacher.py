@@ -11,7 +11,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -24,7 +24,10 @@ from fodmp_cli.data.windows import Windows, build_windows, split_episodes
 from fodmp_cli.denoiser import TrajectoryDenoiser, build_denoiser
 from fodmp_cli.diffusion import sample_training_sigma
 from fodmp_cli.errors import UserError
-from fodmp_cli.recipe import Recipe
+from fodmp_cli.recipe import DistillSection, Recipe, TeacherSection
+
+if TYPE_CHECKING:
+    from fodmp_cli.train import TrainSettings
 
 
 def method_name(kind: str, decoder: str) -> str:
@@ -179,27 +182,13 @@ def policy_meta(
     }
 
 
-def train_teacher(
-    recipe: Recipe,
-    data_path: Path | None = None,
-    out: Path | None = None,
-    steps: int | None = None,
-    resume: bool = False,
-    device: str = "auto",
-    quiet: bool = False,
-) -> dict[str, Any]:
-    from fodmp_cli.train import TrainSettings, train
+def train_settings(
+    cfg: TeacherSection | DistillSection, steps: int | None, seed: int, extra_emas: dict[str, float] | None = None
+) -> TrainSettings:
+    """The training loop's settings from a teacher or distill recipe section (``steps`` overrides)."""
+    from fodmp_cli.train import TrainSettings
 
-    cfg = recipe.teacher
-    store = data_path or recipe.path(recipe.data.path)
-    run_dir = out or recipe.path(cfg.run_dir)
-    started = time.time()
-    data = load_training_data(recipe, store)
-    obs_dim = data.train.obs.shape[-1]
-    model_meta = teacher_model_meta(recipe, data.spec, obs_dim)
-    torch.manual_seed(recipe.seed)  # network initialisation is part of the recipe's reproducibility
-    model = build_denoiser(model_meta)
-    settings = TrainSettings(
+    return TrainSettings(
         steps=steps or cfg.steps,
         batch_size=cfg.batch_size,
         lr=cfg.optim.lr,
@@ -210,8 +199,32 @@ def train_teacher(
         ema_decay=cfg.ema_decay,
         checkpoint_every=cfg.checkpoint_every,
         val_every=cfg.checkpoint_every,
-        seed=recipe.seed,
+        seed=seed,
+        extra_emas=extra_emas or {},
     )
+
+
+def train_teacher(
+    recipe: Recipe,
+    data_path: Path | None = None,
+    out: Path | None = None,
+    steps: int | None = None,
+    resume: bool = False,
+    device: str = "auto",
+    quiet: bool = False,
+) -> dict[str, Any]:
+    from fodmp_cli.train import train
+
+    cfg = recipe.teacher
+    store = data_path or recipe.path(recipe.data.path)
+    run_dir = out or recipe.path(cfg.run_dir)
+    started = time.time()
+    data = load_training_data(recipe, store)
+    obs_dim = data.train.obs.shape[-1]
+    model_meta = teacher_model_meta(recipe, data.spec, obs_dim)
+    torch.manual_seed(recipe.seed)  # network initialisation is part of the recipe's reproducibility
+    model = build_denoiser(model_meta)
+    settings = train_settings(cfg, steps, recipe.seed)
     task = DenoisingTask(data, cfg.train_sigma_mean, cfg.train_sigma_std)
     try:
         result = train(
