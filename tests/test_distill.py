@@ -126,7 +126,8 @@ def end_statistics(end: torch.Tensor) -> tuple[float, float]:
     return float((end > 0).double().mean()), float((end.abs() - 0.8).abs().mean())
 
 
-def test_one_step_student_matches_teacher_distribution(tmp_path: Path) -> None:
+@pytest.mark.parametrize("variant", ["trajectory", "paper"])
+def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: str) -> None:
     gen = torch.Generator().manual_seed(0)
     windows = bimodal_windows(512, gen)
     torch.manual_seed(0)
@@ -140,11 +141,12 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path) -> None:
     frac, err = end_statistics(teacher_end)
     assert 0.35 < frac < 0.65 and err < 0.25, (frac, err)  # the teacher itself has learned both modes
 
-    cfg = DistillSection(steps=400, grid_size=10, sigma_min=0.05, sigma_max=5.0, teacher_solver="heun", target_ema=0.95)
-    meta = model_meta()
+    cfg = DistillSection(steps=400, variant=variant, grid_size=10, sigma_min=0.05, sigma_max=5.0, teacher_solver="heun", target_ema=0.95)
+    meta = model_meta(variant)
     student = build_student(meta)
     student.net.load_state_dict(teacher.net.state_dict())
-    sampler = {"steps": 1, "grid_size": 10, "noise": "trajectory"}
+    # variant paper starts from the paper's theta_T ~ N(0, I); variant trajectory from N(0, sigma_max^2 I) trajectories
+    sampler = {"steps": 1, "grid_size": 10, "noise": "trajectory" if variant == "trajectory" else "standard_normal"}
 
     def student_end(model) -> torch.Tensor:
         p = model.plan_params(obs, zeros, zeros, sampler, torch.Generator().manual_seed(2))
