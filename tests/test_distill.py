@@ -141,7 +141,9 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: 
     frac, err = end_statistics(teacher_end)
     assert 0.35 < frac < 0.65 and err < 0.25, (frac, err)  # the teacher itself has learned both modes
 
-    cfg = DistillSection(steps=400, variant=variant, grid_size=10, sigma_min=0.05, sigma_max=5.0, teacher_solver="heun", target_ema=0.95)
+    cfg = DistillSection(
+        steps=400, variant=variant, grid_size=10, sigma_min=0.05, sigma_max=5.0, teacher_solver="heun", target_ema=0.95
+    )
     meta = model_meta(variant)
     student = build_student(meta)
     student.net.load_state_dict(teacher.net.state_dict())
