@@ -57,7 +57,7 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
         "--out",
         "stages/student",
     )
-    assert student["method"] == "fodmp" and student["variant"] == "trajectory"
+    assert student["method"] == "fodmp" and student["variant"] == "paper"
     student_report = cli_json(capsys, "eval", "stages/student", "--episodes", "2")
     assert student_report["network_calls_per_plan"] == 1 and student_report["kind"] == "student"
 

@@ -121,7 +121,9 @@ class TeacherSection(Section):
 class DistillSection(Section):
     run_dir: str = "runs/{name}/student"
     variant: Literal["trajectory", "paper"] = Field(
-        "trajectory", description="trajectory: student reads the noisy trajectory; paper: Algorithm 1 as written"
+        "paper",
+        description="paper: Algorithm 1 as written (the default: better on every task measured, see README); "
+        "trajectory: the student reads the noisy trajectory itself",
     )
     steps: int = Field(8000, ge=1)
     batch_size: int = Field(256, ge=1)
