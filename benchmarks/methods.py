@@ -37,6 +37,7 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
         stage_keys(base)["collect"],
         args.quiet,
         lambda resume: collect(base, resume=resume, quiet=args.quiet),
+        adopt_unstamped=True,
     )
     for decoder, (teacher_name, student_name) in DECODERS.items():
         overrides = [

@@ -125,8 +125,11 @@ def client_main(args: argparse.Namespace) -> None:
             outstanding.acquire(timeout=10)
         time.sleep(0.2)
         measuring[0] = False
-        print(json.dumps({"sent": i, "elapsed": elapsed, "latency_ms": latencies, "compute_ms": computes,
-                          "errors": errors[0]}))
+        print(
+            json.dumps(
+                {"sent": i, "elapsed": elapsed, "latency_ms": latencies, "compute_ms": computes, "errors": errors[0]}
+            )
+        )
     finally:
         session.close()
 
@@ -136,10 +139,14 @@ def client_main(args: argparse.Namespace) -> None:
 
 def tiny_student(root: Path) -> Path:
     recipe = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
-    for stage in (["collect", recipe], ["train-teacher", recipe, "--set", "teacher.steps=10"],
-                  ["distill", recipe, "--set", "distill.steps=10"]):
-        subprocess.run([sys.executable, "-m", "fodmp_cli", *stage, "--quiet"], cwd=root, check=True,
-                       stdout=subprocess.DEVNULL)
+    for stage in (
+        ["collect", recipe],
+        ["train-teacher", recipe, "--set", "teacher.steps=10"],
+        ["distill", recipe, "--set", "distill.steps=10"],
+    ):
+        subprocess.run(
+            [sys.executable, "-m", "fodmp_cli", *stage, "--quiet"], cwd=root, check=True, stdout=subprocess.DEVNULL
+        )
     return root / "runs" / "metaworld-reach-tiny" / "student" / "policy.safetensors"
 
 
@@ -155,19 +162,42 @@ def stats(values: list[float]) -> dict[str, float | int | None]:
     if not values:
         return {"n": 0, "p50": None, "p99": None, "mean": None, "max": None}
     arr = np.asarray(values)
-    return {"n": len(values), "p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)),
-            "mean": float(arr.mean()), "max": float(arr.max())}
+    return {
+        "n": len(values),
+        "p50": float(np.percentile(arr, 50)),
+        "p99": float(np.percentile(arr, 99)),
+        "mean": float(arr.mean()),
+        "max": float(arr.max()),
+    }
 
 
-def run_clients(endpoint: str, clients: int, mode: str, seconds: float, rate: float = 0.0,
-                inflight: int = 1) -> dict[str, Any]:
+def run_clients(
+    endpoint: str, clients: int, mode: str, seconds: float, rate: float = 0.0, inflight: int = 1
+) -> dict[str, Any]:
     start_at = time.time() + 3.0  # every client warmed up and connected before the clock starts
     procs = [
         subprocess.Popen(
-            [sys.executable, __file__, "--client", "--endpoint", endpoint, "--mode", mode, "--rate", str(rate),
-             "--seconds", str(seconds), "--inflight", str(inflight), "--start-at", str(start_at),
-             "--client-seed", str(k)],
-            stdout=subprocess.PIPE, text=True,
+            [
+                sys.executable,
+                __file__,
+                "--client",
+                "--endpoint",
+                endpoint,
+                "--mode",
+                mode,
+                "--rate",
+                str(rate),
+                "--seconds",
+                str(seconds),
+                "--inflight",
+                str(inflight),
+                "--start-at",
+                str(start_at),
+                "--client-seed",
+                str(k),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
         )
         for k in range(clients)
     ]
@@ -222,9 +252,24 @@ def main() -> None:
     model = args.model or tiny_student(Path(scratch.name))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = subprocess.Popen(
-        [sys.executable, "-m", "fodmp_cli", "serve", str(model), "--zenoh", "--listen", endpoint, "--key", KEY,
-         "--log-every", "1000000", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "fodmp_cli",
+            "serve",
+            str(model),
+            "--zenoh",
+            "--listen",
+            endpoint,
+            "--key",
+            KEY,
+            "--log-every",
+            "1000000",
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         assert server.stderr is not None
@@ -264,10 +309,14 @@ def main() -> None:
             "p99_within_compute_plus_2ms": {
                 "target": "request-to-reply p99 <= model compute p50 + 2 ms",
                 "model_compute_p50_ms": compute_p50,
-                "met_in": [f"{r['clients']}x{r['rate_per_client']:g}/s" for r in open_loop
-                           if r["p99_within_compute_plus_2ms"]],
-                "missed_in": [f"{r['clients']}x{r['rate_per_client']:g}/s" for r in open_loop
-                              if not r["p99_within_compute_plus_2ms"]],
+                "met_in": [
+                    f"{r['clients']}x{r['rate_per_client']:g}/s" for r in open_loop if r["p99_within_compute_plus_2ms"]
+                ],
+                "missed_in": [
+                    f"{r['clients']}x{r['rate_per_client']:g}/s"
+                    for r in open_loop
+                    if not r["p99_within_compute_plus_2ms"]
+                ],
             },
             "plans_per_s_at_saturation": {"target": 500, "best": best, "met": best >= 500},
         },

@@ -87,6 +87,7 @@ def main() -> None:
             stage_keys(base)["collect"],
             True,
             lambda resume, r=base: collect(r, resume=resume, quiet=True),
+            adopt_unstamped=True,
         )
         speeds[base.name] = {f"{p}_process": throughput(path, data_path, args.throughput_steps, p) for p in (1, 2)}
         if args.throughput_only:

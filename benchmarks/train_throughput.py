@@ -34,16 +34,42 @@ def _free_port() -> int:
 
 def measure(batch: int, hidden: int, steps: int, processes: int, threads: int) -> float:
     with tempfile.TemporaryDirectory() as tmp:
-        args = [str(TOY), "--run-dir", f"{tmp}/run", "--digest-dir", f"{tmp}/digest", "--steps", str(steps),
-                "--batch-size", str(batch), "--hidden", str(hidden), "--checkpoint-every", str(steps),
-                "--log-every", "50", "--threads", str(threads)]
+        args = [
+            str(TOY),
+            "--run-dir",
+            f"{tmp}/run",
+            "--digest-dir",
+            f"{tmp}/digest",
+            "--steps",
+            str(steps),
+            "--batch-size",
+            str(batch),
+            "--hidden",
+            str(hidden),
+            "--checkpoint-every",
+            str(steps),
+            "--log-every",
+            "50",
+            "--threads",
+            str(threads),
+        ]
         env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
         if processes == 1:
             cmd = [sys.executable, *args]
         else:
             env["GLOO_SOCKET_IFNAME"] = "lo"
-            cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", str(processes),
-                   "--master-addr", "127.0.0.1", "--master-port", str(_free_port()), *args]
+            cmd = [
+                sys.executable,
+                "-m",
+                "torch.distributed.run",
+                "--nproc-per-node",
+                str(processes),
+                "--master-addr",
+                "127.0.0.1",
+                "--master-port",
+                str(_free_port()),
+                *args,
+            ]
         subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=600)
         return json.loads(Path(tmp, "digest", "rank0.json").read_text())["samples_per_second"]
 
@@ -57,11 +83,22 @@ def main() -> None:
     for config in args.configs.split(","):
         batch, hidden = (int(v) for v in config.split("x"))
         for processes, threads in ((1, 1), (1, 2), (2, 1)):
-            results.append({"batch_size": batch, "hidden": hidden, "processes": processes,
-                            "threads_per_process": threads,
-                            "samples_per_second": round(measure(batch, hidden, args.steps, processes, threads), 1)})
-    report = {"benchmark": "train_throughput", "steps": args.steps, "torch": torch.__version__,
-              "cpu_count": os.cpu_count(), "results": results}
+            results.append(
+                {
+                    "batch_size": batch,
+                    "hidden": hidden,
+                    "processes": processes,
+                    "threads_per_process": threads,
+                    "samples_per_second": round(measure(batch, hidden, args.steps, processes, threads), 1),
+                }
+            )
+    report = {
+        "benchmark": "train_throughput",
+        "steps": args.steps,
+        "torch": torch.__version__,
+        "cpu_count": os.cpu_count(),
+        "results": results,
+    }
     out = ROOT / "benchmarks" / "results" / "train_throughput.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")

@@ -92,11 +92,18 @@ def test_stage_errors_exit_2(
     assert main(["eval", "no-such-run"]) == 2
     assert "no such run directory" in capsys.readouterr().err
     assert main(["distill", RECIPE, "--teacher", "no-such-run", "--quiet"]) == 2
-    # `fodmp run` never deletes an output it did not make.
+    # `fodmp run` never deletes an output it did not make: a foreign teacher run directory is refused ...
+    Path("foreign_run").mkdir(exist_ok=True)
+    (Path("foreign_run") / "precious").write_text("user data")
+    args = ["run", RECIPE, "--quiet", "--set", "name=other", "--set", "teacher.run_dir=foreign_run"]
+    assert main(args) == 2
+    assert "was not made by `fodmp run`" in capsys.readouterr().err
+    assert (Path("foreign_run") / "precious").read_text() == "user data"
+    # ... and a foreign dataset is adopted only through collect's own compatibility check.
     Path("foreign.zarr").mkdir(exist_ok=True)
     (Path("foreign.zarr") / "precious").write_text("user data")
-    assert main(["run", RECIPE, "--quiet", "--set", "data.path=foreign.zarr", "--set", "name=other"]) == 2
-    assert "was not made by `fodmp run`" in capsys.readouterr().err
+    assert main(["run", RECIPE, "--quiet", "--set", "name=other2", "--set", "data.path=foreign.zarr"]) == 2
+    capsys.readouterr()
     assert (Path("foreign.zarr") / "precious").read_text() == "user data"
     suite = str(REPO / "recipes" / "metaworld-easy.yaml")
     assert main(["train-teacher", suite, "--quiet"]) == 2

@@ -65,10 +65,23 @@ def _log(message: str, quiet: bool) -> None:
 
 
 def run_stage(
-    name: str, output: Path, key: str, quiet: bool, body: Callable[[bool], dict[str, Any]]
+    name: str,
+    output: Path,
+    key: str,
+    quiet: bool,
+    body: Callable[[bool], dict[str, Any]],
+    adopt_unstamped: bool = False,
 ) -> tuple[dict[str, Any], str]:
-    """Run ``body(resume)`` unless ``output`` is complete for ``key``; returns (result, what happened)."""
+    """Run ``body(resume)`` unless ``output`` is complete for ``key``; returns (result, what happened).
+
+    ``adopt_unstamped``: an existing output that ``fodmp run`` did not make is resumed rather than refused; only
+    for stages whose resume itself verifies compatibility (collect refuses a store of another env or config).
+    """
     stamp = read_stamp(output)
+    if stamp is None and output.exists() and adopt_unstamped:
+        _log(f"{name}: adopting existing {output} (resume checks it matches the recipe)", quiet)
+        _write_stamp(output, key, complete=False)
+        stamp = read_stamp(output)
     if stamp and stamp.get("key") == key and stamp.get("complete") and output.exists():
         _log(f"{name}: up to date ({output})", quiet)
         return stamp.get("result") or {}, "skipped"
@@ -111,7 +124,12 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         report["stages"][stage] = {"status": how, **{k: v for k, v in result.items() if not isinstance(v, dict | list)}}
 
     result, how = run_stage(
-        "collect", data_path, keys["collect"], quiet, lambda resume: collect(recipe, resume=resume, quiet=quiet)
+        "collect",
+        data_path,
+        keys["collect"],
+        quiet,
+        lambda resume: collect(recipe, resume=resume, quiet=quiet),
+        adopt_unstamped=True,
     )
     record("collect", result, how)
     result, how = run_stage(
