@@ -71,3 +71,24 @@ def test_bad_sizes_are_refused() -> None:
         build_network("transformer", SHAPES, **{**SIZES, "heads": 5})
     with pytest.raises(ValueError, match="unknown network kind"):
         build_network("cnn", SHAPES, **SIZES)
+
+
+def test_mlp_noise_conditioning_cache_is_exact_and_follows_weight_changes() -> None:
+    torch.manual_seed(0)
+    net = build_network("mlp", SHAPES, **SIZES).eval()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    x, obs, state, c_noise = inputs()
+    with torch.no_grad():
+        reference = net(x, obs, state, c_noise)
+    with torch.inference_mode():
+        first = net(x, obs, state, c_noise)
+        second = net(x, obs, state, c_noise)  # served from the cache
+    assert torch.equal(first, reference) and torch.equal(second, reference)
+    with torch.no_grad():
+        net.blocks[0].film.weight.add_(1.0)  # e.g. an EMA update or load_state_dict
+        changed = net(x, obs, state, c_noise)
+    with torch.inference_mode():
+        assert torch.equal(net(x, obs, state, c_noise), changed)
+    assert not torch.equal(changed, reference)
