@@ -19,6 +19,7 @@ new env (gymnasium's convention): reproducible runs pass seeds.
 
 from __future__ import annotations
 
+import threading
 from typing import Any, ClassVar, Literal
 
 import gymnasium
@@ -42,6 +43,10 @@ def register_gym_env() -> None:
             # the tests run gymnasium's full check_env on this id instead
             disable_env_checker=True,
         )
+
+
+#: serializes MT1 construction within a process (see MetaWorldEnv.__init__)
+_MT1_CONSTRUCTION = threading.Lock()
 
 
 class MetaWorldEnv(gymnasium.Env):
@@ -73,17 +78,20 @@ class MetaWorldEnv(gymnasium.Env):
             raise ValueError(f"goals must be 'per_seed' or 'mt1', got {goals!r}")
         self.task = task
         self._goals = goals
-        self._mt1 = gymnasium.make(
-            "Meta-World/MT1",
-            env_name=task,
-            seed=mt1_seed,
-            terminate_on_success=terminate_on_success,
-            render_mode=render_mode,
-            camera_name=camera_name,
-            width=render_size,
-            height=render_size,
-            disable_env_checker=True,
-        )
+        # MetaWorld builds MT1's goals with process-global numpy randomness: two envs made at once in one
+        # process (two robots in two threads) can interleave and fail its "50 unique goals" check.
+        with _MT1_CONSTRUCTION:
+            self._mt1 = gymnasium.make(
+                "Meta-World/MT1",
+                env_name=task,
+                seed=mt1_seed,
+                terminate_on_success=terminate_on_success,
+                render_mode=render_mode,
+                camera_name=camera_name,
+                width=render_size,
+                height=render_size,
+                disable_env_checker=True,
+            )
         sampler = _find_task_sampler(self._mt1)
         sampler.toggle_sample_tasks_on_reset(False)  # reset() below chooses the goal itself
         self._tasks = list(sampler.tasks)
