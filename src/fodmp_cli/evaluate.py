@@ -65,31 +65,50 @@ def smoothness(commanded: np.ndarray, seams: list[int], dt: float) -> dict[str, 
     }
 
 
+class EpisodeOutcome:
+    """Success, score and length of one episode as it unfolds; shared by `fodmp eval` and `fodmp robot`."""
+
+    def __init__(self, plugin: Any, first_info: Any) -> None:
+        self.plugin = plugin
+        self.success = False
+        self.score = float(plugin.score(first_info))
+        self.steps = 0
+        self.first_success_step: int | None = None
+
+    def update(self, info: Any, steps: int) -> None:
+        self.steps = steps
+        self.score = max(self.score, float(self.plugin.score(info)))
+        if not self.success and self.plugin.is_success(info):
+            self.success, self.first_success_step = True, steps
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "success": self.success,
+            "score": self.score,
+            "steps": self.steps,
+            "first_success_step": self.first_success_step,
+        }
+
+
 def run_episode(policy: Policy, plugin: Any, env: Any, seed: int, max_steps: int) -> dict[str, Any]:
     controller = RecedingHorizonController(policy, plugin, policy.meta["action_mapping"]["initial_state"])
     policy.reseed(seed)
     obs, info = env.reset(seed=seed)
     record = plugin.record(obs, info)
     controller.reset(record)
-    success, score, steps, first_success = False, plugin.score(info), 0, None
+    outcome = EpisodeOutcome(plugin, info)
     for step in range(max_steps):
         action = controller.act(record)
         obs, _, terminated, truncated, info = env.step(action)
         record = plugin.record(obs, info)
         controller.observe(record)
-        steps = step + 1
-        score = max(score, plugin.score(info))
-        if plugin.is_success(info) and not success:
-            success, first_success = True, steps
+        outcome.update(info, step + 1)
         if terminated or truncated:
             break
     commanded = np.asarray(controller.stats.commanded)
     return {
         "seed": seed,
-        "success": success,
-        "score": float(score),
-        "steps": steps,
-        "first_success_step": first_success,
+        **outcome.as_dict(),
         "plan_ms": controller.stats.plan_ms,
         "smoothness": smoothness(commanded, controller.stats.seams, policy.dt),
     }

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from fodmp_cli.errors import StageError, UserError
-from fodmp_cli.evaluate import smoothness, wilson_interval
+from fodmp_cli.evaluate import EpisodeOutcome, smoothness, wilson_interval
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.executor import ActivePlan, EpisodeTrace, PlanExecutor
 from fodmp_cli.serve.plan_client import Outcome, PlanClient, SentRequest, fetch_info
@@ -222,7 +222,7 @@ class Robot:
         record = plugin.record(obs, info)
         executor.reset(record)
         self._first_plan(record)
-        success, score, steps, first_success = False, plugin.score(info), 0, None
+        outcome = EpisodeOutcome(plugin, info)
         held = missed = 0
         lead = 0 if settings.lockstep else settings.lead_ticks
         start = time.perf_counter()
@@ -251,21 +251,15 @@ class Robot:
             obs, _, terminated, truncated, info = env.step(action)
             record = plugin.record(obs, info)
             executor.observe(record)
-            steps = tick + 1
-            score = max(score, plugin.score(info))
-            if plugin.is_success(info) and not success:
-                success, first_success = True, steps
+            outcome.update(info, tick + 1)
             if terminated or truncated:
                 break
-        stats.ticks += steps
+        stats.ticks += outcome.steps
         stats.held_ticks += held
         stats.missed_ticks += missed
         return {
             "seed": seed,
-            "success": success,
-            "score": float(score),
-            "steps": steps,
-            "first_success_step": first_success,
+            **outcome.as_dict(),
             "held_ticks": held,
             "missed_ticks": missed,
             "plans_used": len(executor.trace.seams),
@@ -299,8 +293,14 @@ class Robot:
         self._next_id += 1
         sent = SentRequest(self._next_id, self._episode_index, start_tick, time.perf_counter(), seed)
         payload = wire.encode_plan_request(
-            wire.PlanRequest(sent.request_id, time.time(), obs.astype(np.float32), y0.astype(np.float32),
-                             dy0.astype(np.float32), seed)
+            wire.PlanRequest(
+                sent.request_id,
+                time.time(),
+                obs.astype(np.float32),
+                y0.astype(np.float32),
+                dy0.astype(np.float32),
+                seed,
+            )
         )
         self._in_flight = sent
         self.stats.requests += 1
@@ -423,9 +423,7 @@ class Robot:
             },
             "server_outages": stats.outages,
             "outage_seconds": stats.outage_s,
-            "smoothness": {
-                k: float(np.mean([e["smoothness"][k] for e in episodes])) for k in episodes[0]["smoothness"]
-            }
+            "smoothness": {k: float(np.mean([e["smoothness"][k] for e in episodes])) for k in episodes[0]["smoothness"]}
             if n
             else {},
             "per_episode": episodes,
