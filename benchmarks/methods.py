@@ -23,6 +23,8 @@ from fodmp_cli.evaluate import evaluate
 from fodmp_cli.pipeline import run_stage, stage_keys
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.teacher import train_teacher
+from table import markdown
+from table import row as report_row
 
 DECODERS = {"chunk": ("dp", "manicm"), "prodmp": ("mpd", "fodmp")}
 
@@ -67,50 +69,24 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
         )
         t2 = time.time()
         for label, run_dir, seconds in (("teacher", teacher_dir, t1 - t0), ("student", student_dir, t2 - t1)):
-            report = evaluate(
+            evaluate(
                 run_dir,
                 episodes=args.episodes,
                 seed=recipe.eval.seed,
                 workers=args.workers,
                 max_steps=recipe.eval.max_steps,
                 quiet=args.quiet,
-            )
+            )  # writes run_dir/eval.json, which table.row() reads
             rows.append(
                 {
+                    **report_row(run_dir / "eval.json"),
                     "recipe": recipe.name,
-                    "env": report["env"],
-                    "method": report["method"],
                     "role": label,
-                    "success_rate": report["success_rate"],
-                    "success_ci95": report["success_ci95"],
-                    "mean_score": report["mean_score"],
-                    "episodes": report["episodes"],
-                    "network_calls_per_plan": report["network_calls_per_plan"],
-                    "latency_p50_ms": report["latency_ms"]["p50"],
-                    "latency_p99_ms": report["latency_ms"]["p99"],
-                    "mean_squared_jerk": report["smoothness"]["mean_squared_jerk"],
-                    "seam_accel": report["smoothness"]["seam_accel"],
                     "train_seconds_this_call": seconds,
-                    "seeds": [report["seeds"][0], report["seeds"][-1]],
-                    "model_sha256": report["model_sha256"],
                 }
             )
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     return rows
-
-
-def markdown(rows: list[dict]) -> str:
-    lines = [
-        "| recipe | method | success | 95% CI | score | calls/plan | p50 ms | p99 ms | jerk |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['recipe']} | {r['method']} | {r['success_rate']:.0%} | {r['success_ci95'][0]:.0%}-"
-            f"{r['success_ci95'][1]:.0%} | {r['mean_score']:.3f} | {r['network_calls_per_plan']} | "
-            f"{r['latency_p50_ms']:.2f} | {r['latency_p99_ms']:.2f} | {r['mean_squared_jerk']:.3g} |"
-        )
-    return "\n".join(lines)
 
 
 def main() -> None:
