@@ -27,9 +27,27 @@ def torchrun(run_dir: Path, digest_dir: Path, *extra: str) -> subprocess.Complet
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     if Path("/sys/class/net/lo").exists():
         env["GLOO_SOCKET_IFNAME"] = "lo"  # keep gloo's sockets on loopback whatever the hostname resolves to
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-addr", "127.0.0.1",
-           "--master-port", str(free_port()), str(TOY_SCRIPT), "--run-dir", str(run_dir), "--steps", "40",
-           "--digest-dir", str(digest_dir), "--log-every", "7", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node",
+        "2",
+        "--master-addr",
+        "127.0.0.1",
+        "--master-port",
+        str(free_port()),
+        str(TOY_SCRIPT),
+        "--run-dir",
+        str(run_dir),
+        "--steps",
+        "40",
+        "--digest-dir",
+        str(digest_dir),
+        "--log-every",
+        "7",
+        *extra,
+    ]
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
 
 
@@ -50,7 +68,7 @@ def ddp_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict]]
 
 
 def test_two_processes_train_identical_replicas_and_rank0_writes_one_set_of_files(
-    ddp_run: tuple[Path, list[dict]]
+    ddp_run: tuple[Path, list[dict]],
 ) -> None:
     run_dir, (rank0, rank1) = ddp_run
     assert rank0["world_size"] == rank1["world_size"] == 2
@@ -61,9 +79,13 @@ def test_two_processes_train_identical_replicas_and_rank0_writes_one_set_of_file
     assert tensors_digest(load_file(str(run_dir / "model_raw.safetensors"))) == rank0["model_sha256"]
 
     ckpt = run_dir / "checkpoints"
-    assert sorted(p.name for p in ckpt.iterdir()) == ["latest.json", "step_00000030.json",
-                                                      "step_00000030.safetensors", "step_00000040.json",
-                                                      "step_00000040.safetensors"]
+    assert sorted(p.name for p in ckpt.iterdir()) == [
+        "latest.json",
+        "step_00000030.json",
+        "step_00000030.safetensors",
+        "step_00000040.json",
+        "step_00000040.safetensors",
+    ]
     meta = json.loads((ckpt / "step_00000040.json").read_text())
     assert meta["world_size"] == 2 and len(meta["ranks"]) == 2
     tensors = load_file(str(ckpt / "step_00000040.safetensors"))

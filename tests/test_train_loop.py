@@ -36,10 +36,18 @@ from fodmp_cli.train import (
 TOY_SCRIPT = Path(__file__).parent / "fixtures" / "toy_training.py"
 
 
-def run(run_dir: Path, task: ToyTask | None = None, resume: bool = False, hidden: int = 32,
-        **overrides: object) -> TrainResult:
-    return train(make_model(hidden), task or ToyTask(), toy_settings(**overrides), run_dir, resume=resume,
-                 device="cpu", quiet=True)
+def run(
+    run_dir: Path, task: ToyTask | None = None, resume: bool = False, hidden: int = 32, **overrides: object
+) -> TrainResult:
+    return train(
+        make_model(hidden),
+        task or ToyTask(),
+        toy_settings(**overrides),
+        run_dir,
+        resume=resume,
+        device="cpu",
+        quiet=True,
+    )
 
 
 def rows(run_dir: Path) -> list[dict]:
@@ -86,8 +94,13 @@ def test_trains_and_writes_metrics_checkpoints_and_model_files(straight: tuple[P
     assert not torch.equal(ema_file["0.weight"], result.model.state_dict()["0.weight"])
     # the last two checkpoints, tensors and JSON only, and the pointer to the newest
     names = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
-    assert names == ["latest.json", "step_00000030.json", "step_00000030.safetensors",
-                     "step_00000040.json", "step_00000040.safetensors"]
+    assert names == [
+        "latest.json",
+        "step_00000030.json",
+        "step_00000030.safetensors",
+        "step_00000040.json",
+        "step_00000040.safetensors",
+    ]
     assert json.loads((run_dir / "checkpoints" / "latest.json").read_text())["step"] == 40
     meta = json.loads((run_dir / "checkpoints" / "step_00000040.json").read_text())
     assert meta["step"] == 40 and meta["world_size"] == 1 and meta["settings"]["steps"] == 40
@@ -95,8 +108,14 @@ def test_trains_and_writes_metrics_checkpoints_and_model_files(straight: tuple[P
     tensors = checkpoint_tensors(run_dir, 40)
     assert tensors["rng.0.torch_cpu"].dtype == torch.uint8
     assert tensors["rng.0.batch_generator"].dtype == torch.uint8
-    assert {"optim.0.weight.exp_avg", "optim.0.weight.exp_avg_sq", "optim.0.weight.step",
-            "ema.target.0.weight", "ema.ema.0.weight", "model.0.weight"} <= set(tensors)
+    assert {
+        "optim.0.weight.exp_avg",
+        "optim.0.weight.exp_avg_sq",
+        "optim.0.weight.step",
+        "ema.target.0.weight",
+        "ema.ema.0.weight",
+        "model.0.weight",
+    } <= set(tensors)
 
 
 def test_lr_schedule_warms_up_linearly_then_decays_by_cosine_to_zero() -> None:
@@ -139,9 +158,18 @@ def test_ema_update_math_on_a_one_parameter_model(tmp_path: Path) -> None:
     with torch.no_grad():
         model.weight.fill_(0.5)
     task = OneParameterTask()
-    settings = TrainSettings(steps=30, batch_size=8, lr=0.05, betas=(0.9, 0.999), weight_decay=0.0,
-                             warmup_steps=0, grad_clip=math.inf, ema_decay=0.9, checkpoint_every=100,
-                             extra_emas={"target": 0.5})
+    settings = TrainSettings(
+        steps=30,
+        batch_size=8,
+        lr=0.05,
+        betas=(0.9, 0.999),
+        weight_decay=0.0,
+        warmup_steps=0,
+        grad_clip=math.inf,
+        ema_decay=0.9,
+        checkpoint_every=100,
+        extra_emas={"target": 0.5},
+    )
     result = train(model, task, settings, tmp_path / "run", device="cpu", quiet=True)
     weights = [w for w, _, _ in task.seen] + [result.model.weight.item()]
     ema = [e for _, e, _ in task.seen] + [result.ema.weight.item()]
@@ -187,9 +215,7 @@ def test_resume_after_a_crash_is_bitwise_identical_to_an_uninterrupted_run(tmp_p
     assert resumed == [{k: v for k, v in r.items() if k not in timing} for r in rows(straight_dir)]
 
 
-def test_validation_is_logged_and_does_not_change_training(
-    tmp_path: Path, straight: tuple[Path, TrainResult]
-) -> None:
+def test_validation_is_logged_and_does_not_change_training(tmp_path: Path, straight: tuple[Path, TrainResult]) -> None:
     result = run(tmp_path / "run", val_every=10)
     val = [(r["step"], r["val_loss"]) for r in rows(tmp_path / "run") if "val_loss" in r]
     assert [s for s, _ in val] == [10, 20, 30, 40]
@@ -216,9 +242,15 @@ def _uncommitted_torn_meta(ckpt: Path) -> None:
     (ckpt / "step_00000030.json").write_text('{"step": 30, "tensors_fi')
 
 
-@pytest.mark.parametrize(("damage", "expected_start"), [
-    (_pointer_to_missing, 20), (_torn_pointer, 20), (_torn_newest_tensors, 10), (_uncommitted_torn_meta, 20),
-])
+@pytest.mark.parametrize(
+    ("damage", "expected_start"),
+    [
+        (_pointer_to_missing, 20),
+        (_torn_pointer, 20),
+        (_torn_newest_tensors, 10),
+        (_uncommitted_torn_meta, 20),
+    ],
+)
 def test_torn_writes_fall_back_to_the_last_complete_checkpoint(
     tmp_path: Path, straight: tuple[Path, TrainResult], damage, expected_start: int
 ) -> None:
@@ -243,8 +275,11 @@ def test_resume_with_a_different_model_shape_names_the_mismatch(
 ) -> None:
     run_dir = tmp_path / "run"
     shutil.copytree(straight[0], run_dir)
-    with pytest.raises(ValueError, match=r"does not fit this model: '0.weight' is \[32, 8\] float32 in the "
-                                         r"checkpoint but \[16, 8\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"does not fit this model: '0.weight' is \[32, 8\] float32 in the "
+        r"checkpoint but \[16, 8\]",
+    ):
         run(run_dir, resume=True, hidden=16)
     with pytest.raises(ValueError, match=r"holds EMAs \['ema', 'target'\], the settings ask for \['ema'\]"):
         run(run_dir, resume=True, extra_emas={})
@@ -299,8 +334,16 @@ def test_no_pickle_is_used_while_training_and_resuming(tmp_path: Path, monkeypat
     def forbidden(*args: object, **kwargs: object) -> None:
         raise AssertionError("pickle used")
 
-    for module, name in [(torch, "save"), (torch, "load"), (pickle, "dump"), (pickle, "dumps"),
-                         (pickle, "load"), (pickle, "loads"), (pickle, "Pickler"), (pickle, "Unpickler")]:
+    for module, name in [
+        (torch, "save"),
+        (torch, "load"),
+        (pickle, "dump"),
+        (pickle, "dumps"),
+        (pickle, "load"),
+        (pickle, "loads"),
+        (pickle, "Pickler"),
+        (pickle, "Unpickler"),
+    ]:
         monkeypatch.setattr(module, name, forbidden)
     crashed_run(tmp_path / "run")
     assert run(tmp_path / "run", resume=True).steps == 40
@@ -318,14 +361,17 @@ def test_divergence_stops_with_a_stage_error_and_keeps_the_last_good_checkpoint(
     assert json.loads((tmp_path / "run/checkpoints/latest.json").read_text())["step"] == 10
 
 
-@pytest.mark.parametrize(("field", "value", "message"), [
-    ("steps", 0, "steps must be at least 1"),
-    ("ema_decay", 1.0, "ema_decay must be in"),
-    ("extra_emas", {"ema": 0.9}, "extra_emas names"),
-    ("extra_emas", {"target": 1.5}, r"extra_emas\['target'\]"),
-    ("grad_clip", 0.0, "grad_clip must be positive"),
-    ("val_every", 0, "val_every"),
-])
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("steps", 0, "steps must be at least 1"),
+        ("ema_decay", 1.0, "ema_decay must be in"),
+        ("extra_emas", {"ema": 0.9}, "extra_emas names"),
+        ("extra_emas", {"target": 1.5}, r"extra_emas\['target'\]"),
+        ("grad_clip", 0.0, "grad_clip must be positive"),
+        ("val_every", 0, "val_every"),
+    ],
+)
 def test_bad_settings_are_refused(field: str, value: object, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         toy_settings(**{field: value})
@@ -351,8 +397,17 @@ def test_load_weights_names_a_bad_file(tmp_path: Path) -> None:
 
 
 def _toy(run_dir: Path, *extra: str, digest: Path) -> list[str]:
-    return [sys.executable, str(TOY_SCRIPT), "--run-dir", str(run_dir), "--steps", "60", "--digest-dir", str(digest),
-            *extra]
+    return [
+        sys.executable,
+        str(TOY_SCRIPT),
+        "--run-dir",
+        str(run_dir),
+        "--steps",
+        "60",
+        "--digest-dir",
+        str(digest),
+        *extra,
+    ]
 
 
 def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(tmp_path: Path) -> None:

@@ -112,14 +112,15 @@ class CheckpointStore:
         # Compact: the RNG states are long integer lists that an indented dump would spread over
         # thousands of lines.
         atomic_write_bytes(meta_path, json.dumps(full_meta, separators=(",", ":")).encode())
-        atomic_write_json(self.directory / POINTER, {"format_version": FORMAT_VERSION, "step": step,
-                                                     "meta": meta_path.name})
+        atomic_write_json(
+            self.directory / POINTER, {"format_version": FORMAT_VERSION, "step": step, "meta": meta_path.name}
+        )
         self.prune(step)
         return meta_path
 
     def prune(self, newest: int) -> None:
         """Keep the ``keep`` newest checkpoints up to ``newest``; remove older ones and stray temp files."""
-        kept = set([s for s in self.steps_with_meta() if s <= newest][-self.keep:])
+        kept = set([s for s in self.steps_with_meta() if s <= newest][-self.keep :])
         for step, path in list(self._step_files()):
             if step not in kept:
                 path.unlink(missing_ok=True)
@@ -150,8 +151,10 @@ class CheckpointStore:
         found = meta.get("format_version")
         if found != FORMAT_VERSION:
             # Not a torn write: a file from another fodmp version; falling back would silently go back in time.
-            raise ValueError(f"{meta_path}: checkpoint format version {found!r} is not supported "
-                             f"(this fodmp reads version {FORMAT_VERSION})")
+            raise ValueError(
+                f"{meta_path}: checkpoint format version {found!r} is not supported "
+                f"(this fodmp reads version {FORMAT_VERSION})"
+            )
         tensor_path = self.directory / str(meta.get("tensors_file", ""))
         try:
             blob = tensor_path.read_bytes()

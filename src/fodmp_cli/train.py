@@ -74,8 +74,11 @@ class TrainSettings:
         need(self.steps >= 1, "steps must be at least 1", self.steps)
         need(self.batch_size >= 1, "batch_size must be at least 1", self.batch_size)
         need(self.lr > 0 and math.isfinite(self.lr), "lr must be positive and finite", self.lr)
-        need(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), "betas must be two values in [0, 1)",
-             self.betas)
+        need(
+            len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas),
+            "betas must be two values in [0, 1)",
+            self.betas,
+        )
         need(self.weight_decay >= 0, "weight_decay must not be negative", self.weight_decay)
         need(self.warmup_steps >= 0, "warmup_steps must not be negative", self.warmup_steps)
         need(self.grad_clip > 0, "grad_clip must be positive (math.inf disables clipping)", self.grad_clip)
@@ -85,8 +88,11 @@ class TrainSettings:
         need(self.val_every is None or self.val_every >= 1, "val_every must be None or at least 1", self.val_every)
         need(self.seed >= 0, "seed must not be negative", self.seed)
         for name, decay in self.extra_emas.items():
-            need(name != EMA and bool(_NAME.match(name)),
-                 f"extra_emas names must be identifiers other than {EMA!r}", name)
+            need(
+                name != EMA and bool(_NAME.match(name)),
+                f"extra_emas names must be identifiers other than {EMA!r}",
+                name,
+            )
             need(0 <= decay < 1, f"extra_emas[{name!r}] must be in [0, 1)", decay)
         object.__setattr__(self, "betas", (float(self.betas[0]), float(self.betas[1])))
         object.__setattr__(self, "extra_emas", {k: float(v) for k, v in self.extra_emas.items()})
@@ -223,8 +229,10 @@ def _ranks_from_env() -> _Ranks:
     try:
         rank, world, local = (int(os.environ[n]) for n in names)
     except ValueError:
-        raise ValueError("RANK, WORLD_SIZE and LOCAL_RANK must be integers (as torchrun sets them), got "
-                         + ", ".join(f"{n}={os.environ[n]!r}" for n in names)) from None
+        raise ValueError(
+            "RANK, WORLD_SIZE and LOCAL_RANK must be integers (as torchrun sets them), got "
+            + ", ".join(f"{n}={os.environ[n]!r}" for n in names)
+        ) from None
     if world == 1:  # one process needs no group and no DDP wrapper
         return _Ranks(0, 1, local, False)
     return _Ranks(rank, world, local, True)
@@ -258,8 +266,13 @@ def _capture_rank_state(generator: torch.Generator, device: torch.device, window
         tensors["torch_cuda"] = _b64(torch.cuda.get_rng_state(device))
     return {
         "tensors": tensors,
-        "numpy": {"bit_generator": np_state[0], "key": np_state[1].tolist(), "pos": int(np_state[2]),
-                  "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
+        "numpy": {
+            "bit_generator": np_state[0],
+            "key": np_state[1].tolist(),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached_gaussian": float(np_state[4]),
+        },
         "python": {"version": py_version, "internal": list(py_internal), "gauss_next": py_gauss},
         "window": window,
     }
@@ -277,8 +290,15 @@ def _restore_rank_state(
         torch.cuda.set_rng_state(t[cuda_key], device)
     state = ckpt.meta["ranks"][rank]
     npm = state["numpy"]
-    np.random.set_state((npm["bit_generator"], np.asarray(npm["key"], dtype=np.uint32), npm["pos"],
-                         npm["has_gauss"], npm["cached_gaussian"]))
+    np.random.set_state(
+        (
+            npm["bit_generator"],
+            np.asarray(npm["key"], dtype=np.uint32),
+            npm["pos"],
+            npm["has_gauss"],
+            npm["cached_gaussian"],
+        )
+    )
     pym = state["python"]
     random.setstate((pym["version"], tuple(pym["internal"]), pym["gauss_next"]))
     return state["window"]
@@ -333,8 +353,9 @@ def _share_checkpoint(
     meta = _broadcast_bytes(json.dumps(ckpt.meta).encode() if ckpt else b"", ranks, device)
     if ckpt is not None:
         return ckpt
-    return Checkpoint(step=step, tensors=load_safetensors_bytes(tensors), meta=json.loads(meta),
-                      path=store.meta_path(step))
+    return Checkpoint(
+        step=step, tensors=load_safetensors_bytes(tensors), meta=json.loads(meta), path=store.meta_path(step)
+    )
 
 
 @contextmanager
@@ -368,19 +389,29 @@ def _optimizer_tensors(optimizer: torch.optim.Optimizer, names: list[str]) -> tu
 def _load_optimizer(optimizer: torch.optim.Optimizer, ckpt: Checkpoint, names: list[str]) -> None:
     meta = ckpt.meta["optimizer"]
     if meta["param_names"] != names:
-        raise ValueError(f"cannot resume from {ckpt.path}: the checkpoint's optimizer covers parameters "
-                         f"{_short(meta['param_names'])}, this model trains {_short(names)}")
+        raise ValueError(
+            f"cannot resume from {ckpt.path}: the checkpoint's optimizer covers parameters "
+            f"{_short(meta['param_names'])}, this model trains {_short(names)}"
+        )
     state: dict[int, dict[str, Any]] = {}
     for index, name in enumerate(names):
         prefix = f"optim.{name}."
-        entry = {k[len(prefix):]: v for k, v in ckpt.tensors.items()
-                 if k.startswith(prefix) and "." not in k[len(prefix):]}
-        entry.update({k[len(name) + 1:]: v for k, v in meta["scalar_state"].items()
-                      if k.startswith(f"{name}.") and "." not in k[len(name) + 1:]})
+        entry = {
+            k[len(prefix) :]: v for k, v in ckpt.tensors.items() if k.startswith(prefix) and "." not in k[len(prefix) :]
+        }
+        entry.update(
+            {
+                k[len(name) + 1 :]: v
+                for k, v in meta["scalar_state"].items()
+                if k.startswith(f"{name}.") and "." not in k[len(name) + 1 :]
+            }
+        )
         if entry:
             state[index] = entry
-    groups = [{k: tuple(v) if isinstance(v, list) and k != "params" else v for k, v in g.items()}
-              for g in meta["param_groups"]]
+    groups = [
+        {k: tuple(v) if isinstance(v, list) and k != "params" else v for k, v in g.items()}
+        for g in meta["param_groups"]
+    ]
     optimizer.load_state_dict({"state": state, "param_groups": groups})
 
 
@@ -390,18 +421,21 @@ def _short(items: list[str], n: int = 4) -> str:
 
 def _check_fits(ckpt: Checkpoint, prefix: str, expected: dict[str, torch.Tensor], what: str) -> dict[str, torch.Tensor]:
     """The checkpoint's tensors under ``prefix``; ValueError naming every mismatch with ``expected``."""
-    found = {k[len(prefix):]: v for k, v in ckpt.tensors.items() if k.startswith(prefix)}
+    found = {k[len(prefix) :]: v for k, v in ckpt.tensors.items() if k.startswith(prefix)}
     problems = [f"missing {k!r}" for k in expected if k not in found]
     problems += [f"unexpected {k!r}" for k in found if k not in expected]
     for k, want in expected.items():
         have = found.get(k)
         if have is not None and (tuple(have.shape) != tuple(want.shape) or have.dtype != want.dtype):
-            problems.append(f"{k!r} is {list(have.shape)} {str(have.dtype).removeprefix('torch.')} in the "
-                            f"checkpoint but {list(want.shape)} {str(want.dtype).removeprefix('torch.')} here")
+            problems.append(
+                f"{k!r} is {list(have.shape)} {str(have.dtype).removeprefix('torch.')} in the "
+                f"checkpoint but {list(want.shape)} {str(want.dtype).removeprefix('torch.')} here"
+            )
     if problems:
         more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
-        raise ValueError(f"cannot resume from {ckpt.path}: it does not fit this {what}: "
-                         + "; ".join(problems[:6]) + more)
+        raise ValueError(
+            f"cannot resume from {ckpt.path}: it does not fit this {what}: " + "; ".join(problems[:6]) + more
+        )
     return found
 
 
@@ -409,14 +443,19 @@ def _check_settings(ckpt: Checkpoint, settings: TrainSettings, world_size: int) 
     """ValueError for what makes the checkpoint unusable; notes on settings that changed."""
     meta = ckpt.meta
     if meta["world_size"] != world_size:
-        raise ValueError(f"cannot resume from {ckpt.path}: it was written by {meta['world_size']} process(es), "
-                         f"this run has {world_size}; resume with the same torchrun --nproc-per-node")
+        raise ValueError(
+            f"cannot resume from {ckpt.path}: it was written by {meta['world_size']} process(es), "
+            f"this run has {world_size}; resume with the same torchrun --nproc-per-node"
+        )
     if set(meta["emas"]) != set(settings.ema_decays):
-        raise ValueError(f"cannot resume from {ckpt.path}: it holds EMAs {sorted(meta['emas'])}, the settings "
-                         f"ask for {sorted(settings.ema_decays)}")
+        raise ValueError(
+            f"cannot resume from {ckpt.path}: it holds EMAs {sorted(meta['emas'])}, the settings "
+            f"ask for {sorted(settings.ema_decays)}"
+        )
     if ckpt.step > settings.steps:
-        raise ValueError(f"cannot resume from {ckpt.path}: it is at step {ckpt.step}, beyond the "
-                         f"{settings.steps} steps asked for")
+        raise ValueError(
+            f"cannot resume from {ckpt.path}: it is at step {ckpt.step}, beyond the {settings.steps} steps asked for"
+        )
     saved, now = meta["settings"], settings.as_json()
     return [f"{k} changed from {saved.get(k)!r} to {now[k]!r}" for k in now if saved.get(k) != now[k]]
 
@@ -465,11 +504,14 @@ class _Window:
     def reduced(self, ranks: _Ranks) -> tuple[float, float, dict[str, float]]:
         """Means over the window and over ranks: (loss, grad_norm, task metrics)."""
         keys = sorted(self.metrics)
-        values = torch.cat([
-            torch.stack([self.loss, self.grad_norm]),
-            torch.tensor([self.metrics[k][0] / self.metrics[k][1] for k in keys], dtype=torch.float64,
-                         device=self.device),
-        ])
+        values = torch.cat(
+            [
+                torch.stack([self.loss, self.grad_norm]),
+                torch.tensor(
+                    [self.metrics[k][0] / self.metrics[k][1] for k in keys], dtype=torch.float64, device=self.device
+                ),
+            ]
+        )
         if ranks.active:
             dist.all_reduce(values)
             values /= ranks.world_size
@@ -485,8 +527,13 @@ class _Window:
         self.last_loss = last_loss
 
     def as_json(self) -> dict[str, Any]:
-        return {"steps": self.steps, "loss_sum": self.loss.item(), "grad_norm_sum": self.grad_norm.item(),
-                "metrics": self.metrics, "last_loss": self.last_loss}
+        return {
+            "steps": self.steps,
+            "loss_sum": self.loss.item(),
+            "grad_norm_sum": self.grad_norm.item(),
+            "metrics": self.metrics,
+            "last_loss": self.last_loss,
+        }
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -529,8 +576,10 @@ def train(
         dev = torch.device("cuda", ranks.local_rank)
         torch.cuda.set_device(dev)
     if settings.batch_size % ranks.world_size:
-        raise ValueError(f"batch_size {settings.batch_size} is not divisible by the {ranks.world_size} "
-                         "processes: each draws batch_size / processes samples")
+        raise ValueError(
+            f"batch_size {settings.batch_size} is not divisible by the {ranks.world_size} "
+            "processes: each draws batch_size / processes samples"
+        )
     store = CheckpointStore(run_dir / "checkpoints")
     created_group = False
     if ranks.create_group:
@@ -549,12 +598,24 @@ def train(
                 problem = _OK if lock is not None else _LOCKED
         problem = _broadcast_int(problem, ranks, dev)
         if problem == _EXISTING_RUN:
-            raise ValueError(f"{run_dir} already holds checkpoints of a training run; pass --resume to "
-                             "continue it, or choose another run directory")
+            raise ValueError(
+                f"{run_dir} already holds checkpoints of a training run; pass --resume to "
+                "continue it, or choose another run directory"
+            )
         if problem == _LOCKED:
             raise ValueError(f"{run_dir} is in use by another training process")
-        return _train(model, task, settings, run_dir, store, ranks, dev, resume=resume,
-                      quiet=quiet or not ranks.main, description=description)
+        return _train(
+            model,
+            task,
+            settings,
+            run_dir,
+            store,
+            ranks,
+            dev,
+            resume=resume,
+            quiet=quiet or not ranks.main,
+            description=description,
+        )
     finally:
         if lock is not None:
             lock.close()
@@ -586,8 +647,9 @@ def _train(
     param_names = [n for n, _ in trainable]
     generator = torch.Generator()  # CPU: the data stream does not depend on the device
     _seed_everything(settings.seed, ranks.rank, generator)
-    optimizer = torch.optim.AdamW([p for _, p in trainable], lr=lr_at(0, settings), betas=settings.betas,
-                                  weight_decay=settings.weight_decay)
+    optimizer = torch.optim.AdamW(
+        [p for _, p in trainable], lr=lr_at(0, settings), betas=settings.betas, weight_decay=settings.weight_decay
+    )
     metrics_path = run_dir / "metrics.jsonl"
     bar = ProgressBar(description, total=settings.steps, quiet=quiet)
 
@@ -641,17 +703,24 @@ def _train(
             rng_tensors: dict[str, torch.Tensor] = {}
             for r, state in enumerate(states):
                 for key, encoded in state.pop("tensors").items():
-                    rng_tensors[f"rng.{r}.{key}"] = torch.frombuffer(bytearray(base64.b64decode(encoded)),
-                                                                     dtype=torch.uint8)
+                    rng_tensors[f"rng.{r}.{key}"] = torch.frombuffer(
+                        bytearray(base64.b64decode(encoded)), dtype=torch.uint8
+                    )
             optim_tensors, optim_meta = _optimizer_tensors(optimizer, param_names)
             tensors = {f"model.{k}": v for k, v in module.state_dict().items()}
             for name, ema in emas.items():
                 tensors.update({f"ema.{name}.{k}": v for k, v in ema.state_dict().items()})
             tensors.update(optim_tensors)
             tensors.update(rng_tensors)
-            meta = {"settings": settings.as_json(), "world_size": ranks.world_size, "emas": settings.ema_decays,
-                    "optimizer": optim_meta, "ranks": states, "torch_version": torch.__version__,
-                    "wall_time": time.time()}
+            meta = {
+                "settings": settings.as_json(),
+                "world_size": ranks.world_size,
+                "emas": settings.ema_decays,
+                "optimizer": optim_meta,
+                "ranks": states,
+                "torch_version": torch.__version__,
+                "wall_time": time.time(),
+            }
             store.save(step, tensors, meta)
 
         def check_finite(loss: float, grad_norm: float, step: int) -> None:
@@ -660,7 +729,8 @@ def _train(
                 raise StageError(
                     f"{description}: training diverged before step {step} (loss {loss}, gradient norm "
                     f"{grad_norm}); the last checkpoint ({'none' if committed is None else f'step {committed}'}) "
-                    "is intact: lower the learning rate or raise warm-up, then resume or restart")
+                    "is intact: lower the learning rate or raise warm-up, then resume or restart"
+                )
 
         metrics_file = open(metrics_path, "a") if ranks.main else None  # noqa: SIM115 - closed in finally
         local_batch = settings.batch_size // ranks.world_size
@@ -691,16 +761,23 @@ def _train(
                     mean_loss, mean_grad, means = window.reduced(ranks)
                     check_finite(mean_loss, mean_grad, step)
                     elapsed = max(time.perf_counter() - window_started, 1e-9)
-                    row = {"step": step, "loss": mean_loss, "lr": lr, "grad_norm": mean_grad,
-                           "steps_per_second": timed_steps / elapsed,
-                           "samples_per_second": timed_steps * settings.batch_size / elapsed,
-                           "wall_time": time.time()}
+                    row = {
+                        "step": step,
+                        "loss": mean_loss,
+                        "lr": lr,
+                        "grad_norm": mean_grad,
+                        "steps_per_second": timed_steps / elapsed,
+                        "samples_per_second": timed_steps * settings.batch_size / elapsed,
+                        "wall_time": time.time(),
+                    }
                     row.update({(f"task_{k}" if k in _RESERVED_METRICS else k): v for k, v in means.items()})
                     window.reset(mean_loss)
                     timed_steps, window_started = 0, time.perf_counter()
                     bar.advance(0, status=f"loss {mean_loss:.4g}")
-                if settings.val_every is not None and ranks.main and (
-                    step % settings.val_every == 0 or step == settings.steps
+                if (
+                    settings.val_every is not None
+                    and ranks.main
+                    and (step % settings.val_every == 0 or step == settings.steps)
                 ):
                     val = _validation_loss(task, emas[EMA], settings, device)
                     if val is not None:
@@ -720,10 +797,13 @@ def _train(
         ran = step - start
 
         if ranks.main:
-            for filename, source, kind in (("model.safetensors", emas[EMA], "ema"),
-                                           ("model_raw.safetensors", module, "raw")):
-                atomic_save_safetensors(run_dir / filename, cpu_tensors(source.state_dict()),
-                                        metadata={"weights": kind, "step": str(step)})
+            for filename, source, kind in (
+                ("model.safetensors", emas[EMA], "ema"),
+                ("model_raw.safetensors", module, "raw"),
+            ):
+                atomic_save_safetensors(
+                    run_dir / filename, cpu_tensors(source.state_dict()), metadata={"weights": kind, "step": str(step)}
+                )
         if ranks.active:
             dist.barrier()  # every rank returns only once the model files exist
         if start == settings.steps:
@@ -741,8 +821,9 @@ def _train(
     )
 
 
-def _validation_loss(task: TrainTask, ema: torch.nn.Module, settings: TrainSettings,
-                     device: torch.device) -> float | None:
+def _validation_loss(
+    task: TrainTask, ema: torch.nn.Module, settings: TrainSettings, device: torch.device
+) -> float | None:
     generator = torch.Generator().manual_seed(settings.seed + VALIDATION_SEED_OFFSET)
     with _rng_preserved(device), torch.no_grad():
         value = task.validation_loss(ema, generator, device)

@@ -45,9 +45,7 @@ def tiny_student(factory: pytest.TempPathFactory) -> Path:
             root = factory.mktemp("serve-tiny")
             # One subprocess for the three stages: one interpreter start, and the stages' global state
             # (torch threads, RNGs) stays out of the test process.
-            subprocess.run(
-                [sys.executable, "-c", BUILD_SCRIPT, str(RECIPE)], cwd=root, check=True, timeout=300
-            )
+            subprocess.run([sys.executable, "-c", BUILD_SCRIPT, str(RECIPE)], cwd=root, check=True, timeout=300)
             _BUILT["student"] = root / "runs" / "metaworld-reach-tiny" / "student" / "policy.safetensors"
         return _BUILT["student"]
 

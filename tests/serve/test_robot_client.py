@@ -37,7 +37,11 @@ def student(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def endpoint(student: Path) -> Iterator[str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = PolicyServer(
-        Policy.from_file(student), student, file_sha256(student), ZenohSettings("peer", (endpoint,)), key=KEY,
+        Policy.from_file(student),
+        student,
+        file_sha256(student),
+        ZenohSettings("peer", (endpoint,)),
+        key=KEY,
         log=lambda line: None,
     )
     with server:
@@ -49,7 +53,10 @@ def make_robot(endpoint: str, **overrides: Any) -> Robot:
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
     settings = RobotSettings(**{"key": KEY, "episodes": 1, "seed": 1_000_000, "quiet": True, **overrides})
     return Robot(
-        plugin, recipe.env.name, recipe.env_config.model_dump(mode="json"), ZenohSettings("peer", (), (endpoint,)),
+        plugin,
+        recipe.env.name,
+        recipe.env_config.model_dump(mode="json"),
+        ZenohSettings("peer", (), (endpoint,)),
         settings,
     )
 

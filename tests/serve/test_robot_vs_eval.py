@@ -40,15 +40,22 @@ def test_realtime_robot_success_matches_eval(tmp_path_factory: pytest.TempPathFa
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = PolicyServer(
-        Policy.from_file(student), student, file_sha256(student), ZenohSettings("peer", (endpoint,)),
+        Policy.from_file(student),
+        student,
+        file_sha256(student),
+        ZenohSettings("peer", (endpoint,)),
         log=lambda line: None,
     )
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
     with server:
         robot = Robot(
-            plugin, recipe.env.name, recipe.env_config.model_dump(mode="json"), ZenohSettings("peer", (), (endpoint,)),
-            RobotSettings(episodes=episodes, seed=seed, realtime_factor=1.0, quiet=True,
-                          max_steps=recipe.eval.max_steps),
+            plugin,
+            recipe.env.name,
+            recipe.env_config.model_dump(mode="json"),
+            ZenohSettings("peer", (), (endpoint,)),
+            RobotSettings(
+                episodes=episodes, seed=seed, realtime_factor=1.0, quiet=True, max_steps=recipe.eval.max_steps
+            ),
         )
         report = robot.run()
     assert report["seeds"] == evaluated["seeds"]

@@ -93,7 +93,10 @@ def test_robot_holds_through_a_killed_server_and_resumes_when_it_returns(student
         # Stay down until the robot has run out of plan and holds (its trace shows a held tick).
         wait_for(lambda: None in robot.executor.trace.sources, 10, interval=0.01)
         server = PolicyServer(
-            Policy.from_file(student), student, file_sha256(student), ZenohSettings("peer", (first.endpoint,)),
+            Policy.from_file(student),
+            student,
+            file_sha256(student),
+            ZenohSettings("peer", (first.endpoint,)),
             log=lambda line: None,
         )
         restarted.append(server.start())

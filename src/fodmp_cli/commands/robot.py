@@ -76,8 +76,10 @@ def robot_command(
     lead_ticks: Annotated[
         int,
         typer.Option(
-            "--lead-ticks", min=0, help="request each plan this many ticks before it starts, from the commanded "
-            "state predicted for its start (0: from the state when sent)"
+            "--lead-ticks",
+            min=0,
+            help="request each plan this many ticks before it starts, from the commanded "
+            "state predicted for its start (0: from the state when sent)",
         ),
     ] = 1,
     request_timeout: Annotated[

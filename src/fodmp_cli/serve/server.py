@@ -267,4 +267,3 @@ class PolicyServer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-

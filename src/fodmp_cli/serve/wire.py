@@ -205,8 +205,9 @@ def _request_id(header: Mapping[str, Any]) -> int | str:
         return rid
     raise WireError(
         "bad_header",
-        f"'request_id' must be an integer in [0, 2^53) or a string of 1-{MAX_REQUEST_ID_CHARS} characters, "
-        f"got {rid!r}"[:300],
+        f"'request_id' must be an integer in [0, 2^53) or a string of 1-{MAX_REQUEST_ID_CHARS} characters, got {rid!r}"[
+            :300
+        ],
     )
 
 
