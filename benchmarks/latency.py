@@ -1,6 +1,10 @@
 """Per-plan latency of policy files at batch 1 (network calls + decode, as `fodmp eval` times them).
 
-    python benchmarks/latency.py runs/metaworld-push/teacher runs/metaworld-push/student --plans 500
+    python benchmarks/latency.py runs/metaworld-push/teacher runs/metaworld-push/teacher@35 \
+        runs/metaworld-push/student --plans 500
+
+``PATH@N`` samples that policy with N steps instead of its own (``fodmp eval --sampler-steps N``): e.g. a
+teacher at MPD's evaluation setting of 35 ODE levels.
 
 Plans use a fixed observation window from the policy's own normalizer range, after warm-up, on one
 intra-op thread (the serving default). Run it on a quiet machine: it measures wall-clock time.
@@ -20,8 +24,17 @@ from fodmp_cli.evaluate import resolve_policy_path
 from fodmp_cli.policy import Policy
 
 
-def measure(path: Path, plans: int, warmup: int) -> dict:
-    policy = Policy.from_file(resolve_policy_path(path))
+def parse_target(text: str) -> tuple[Path, int | None]:
+    """``PATH`` or ``PATH@STEPS``."""
+    path, sep, steps = text.rpartition("@")
+    if not sep or not steps.isdigit():
+        return Path(text), None
+    return Path(path), int(steps)
+
+
+def measure(target: str, plans: int, warmup: int) -> dict:
+    path, steps = parse_target(target)
+    policy = Policy.from_file(resolve_policy_path(path), sampler_steps=steps)
     obs_offset = policy.normalizer.offsets["obs"].numpy()
     traj_offset = policy.normalizer.offsets["traj"].numpy()
     obs = np.tile(obs_offset, (policy.obs_steps, 1))
@@ -35,7 +48,7 @@ def measure(path: Path, plans: int, warmup: int) -> dict:
         times.append((time.perf_counter() - start) * 1000)
     ms = np.array(times)
     return {
-        "policy": str(path),
+        "policy": target,
         "method": policy.method,
         "kind": policy.kind,
         "network_calls": policy.network_calls,
@@ -49,7 +62,7 @@ def measure(path: Path, plans: int, warmup: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("policies", nargs="+", type=Path)
+    parser.add_argument("policies", nargs="+", help="run directories or policy files, each optionally @STEPS")
     parser.add_argument("--plans", type=int, default=500)
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)

@@ -9,7 +9,7 @@ import torch
 
 from fodmp_cli.data.windows import Windows
 from fodmp_cli.denoiser import build_denoiser
-from fodmp_cli.diffusion import geometric_sigmas
+from fodmp_cli.diffusion import geometric_sigmas, sample_ode
 from fodmp_cli.distill import ConsistencyDistillationTask, build_student, pseudo_huber
 from fodmp_cli.recipe import DistillSection
 from fodmp_cli.train import TrainSettings, train
@@ -60,12 +60,48 @@ def test_student_is_the_identity_at_sigma_min(parametrization: str, decoder: str
     paper = build_student(model_meta("paper", parametrization, decoder)).double()
     theta = torch.randn(5, paper.decoder.num_params, generator=gen, dtype=torch.float64)
     assert torch.equal(paper(theta, obs, y0, dy0, sigma_min), theta)
+    assert torch.equal(paper(theta, obs, y0, dy0, 0.05), theta)  # planning's one-float-level path
     traj_student = build_student(model_meta("trajectory", parametrization, decoder)).double()
     x, _ = traj_student.decode(theta, y0, dy0)
     out = traj_student(x, obs, y0, dy0, sigma_min)
     assert torch.allclose(traj_student.decode(out, y0, dy0)[0], x, atol=1e-9)
     # ... and not the identity above sigma_min
     assert not torch.allclose(paper(theta, obs, y0, dy0, sigma_min * 10), theta)
+
+
+@pytest.mark.parametrize("variant", ["trajectory", "paper"])
+@pytest.mark.parametrize("decoder", ["prodmp", "chunk"])
+def test_one_float_level_matches_per_sample_levels(variant: str, decoder: str) -> None:
+    """Planning passes one Python float per noise level; training passes ``[B]`` tensors: same function."""
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(1)
+    meta = model_meta(variant, "song", decoder)
+    student, teacher = build_student(meta).double().eval(), build_denoiser(meta).double().eval()
+    with torch.no_grad():
+        for p in [*student.parameters(), *teacher.parameters()]:
+            p.add_(0.1 * torch.randn_like(p))
+    obs, y0, dy0 = (torch.randn(3, *shape, generator=gen, dtype=torch.float64) for shape in ((1, 1), (1,), (1,)))
+    x = torch.randn(3, STEPS, 1, generator=gen, dtype=torch.float64)
+    inp = (
+        x if variant == "trajectory" else torch.randn(3, student.decoder.num_params, generator=gen, dtype=torch.float64)
+    )
+    for sigma in (0.05, 0.7, 5.0):
+        per_sample = torch.full((3,), sigma, dtype=torch.float64)
+        with torch.inference_mode():
+            torch.testing.assert_close(student(inp, obs, y0, dy0, sigma), student(inp, obs, y0, dy0, per_sample))
+            torch.testing.assert_close(teacher(x, obs, y0, dy0, sigma), teacher(x, obs, y0, dy0, per_sample))
+    sigmas = geometric_sigmas(5.0, 0.05, 4)
+    with torch.inference_mode():
+        fast = teacher.sample(obs, y0, dy0, sigmas, "heun", torch.Generator().manual_seed(3))
+        noise = torch.randn(3, STEPS, 1, generator=torch.Generator().manual_seed(3)).double() * float(sigmas[0])
+        end = sample_ode(lambda v, s: teacher(v, obs, y0, dy0, s), noise, sigmas[:-1], "heun")
+        last = torch.full((3,), float(sigmas[-2]), dtype=torch.float64)
+        params = teacher.param_net(end, obs, y0, dy0, last)
+        if teacher.precond.kind == "edm":
+            c_skip, c_out, _, _ = teacher.precond.coefficients(last)
+            pos, _ = teacher.decode(params, y0, dy0)
+            params = teacher.decoder.fit(c_skip.view(-1, 1, 1) * end + c_out.view(-1, 1, 1) * pos, y0, dy0)
+    torch.testing.assert_close(fast, params)
 
 
 def test_pseudo_huber_is_quadratic_near_zero_and_linear_far_away() -> None:

@@ -73,22 +73,28 @@ def test_bad_sizes_are_refused() -> None:
         build_network("cnn", SHAPES, **SIZES)
 
 
-def test_mlp_noise_conditioning_cache_is_exact_and_follows_weight_changes() -> None:
+def test_mlp_folded_noise_conditioning_matches_training_forward_and_follows_weight_changes() -> None:
     torch.manual_seed(0)
     net = build_network("mlp", SHAPES, **SIZES).eval()
     with torch.no_grad():
         for p in net.parameters():
             p.add_(0.05 * torch.randn_like(p))
     x, obs, state, c_noise = inputs()
-    with torch.no_grad():
-        reference = net(x, obs, state, c_noise)
-    with torch.inference_mode():
-        first = net(x, obs, state, c_noise)
-        second = net(x, obs, state, c_noise)  # served from the cache
-    assert torch.equal(first, reference) and torch.equal(second, reference)
-    with torch.no_grad():
-        net.blocks[0].film.weight.add_(1.0)  # e.g. an EMA update or load_state_dict
-        changed = net(x, obs, state, c_noise)
-    with torch.inference_mode():
-        assert torch.equal(net(x, obs, state, c_noise), changed)
-    assert not torch.equal(changed, reference)
+    uniform = torch.full_like(c_noise, float(c_noise[0]))
+    for levels in (c_noise, uniform):  # per-sample levels, and one level for the whole batch (planning)
+        with torch.no_grad():
+            reference = net(x, obs, state, levels)  # the unfolded training-time forward
+        with torch.inference_mode():
+            first = net(x, obs, state, levels)
+            second = net(x, obs, state, levels)  # served from the cache
+        # Folding FiLM into the LayerNorm affine only reorders float32 arithmetic.
+        torch.testing.assert_close(first, reference, rtol=1e-5, atol=1e-6)
+        assert torch.equal(second, first)
+    for changed_param in (net.blocks[0].film.weight, net.blocks[1].norm.weight):  # e.g. an EMA update
+        with torch.no_grad():
+            changed_param.add_(1.0)
+            changed = net(x, obs, state, c_noise)
+        with torch.inference_mode():
+            torch.testing.assert_close(net(x, obs, state, c_noise), changed, rtol=1e-5, atol=1e-6)
+        assert not torch.allclose(changed, reference, atol=1e-3)
+        reference = changed

@@ -60,6 +60,16 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert student["method"] == "fodmp" and student["variant"] == "paper"
     student_report = cli_json(capsys, "eval", "stages/student", "--episodes", "2")
     assert student_report["network_calls_per_plan"] == 1 and student_report["kind"] == "student"
+    # --sampler-steps: the teacher at another ODE step count, reported beside (never over) eval.json.
+    canonical = Path("stages/teacher/eval.json").read_bytes()
+    three = cli_json(capsys, "eval", "stages/teacher", "--episodes", "1", "--sampler-steps", "3")
+    assert three["sampler_steps"] == 3 and three["network_calls_per_plan"] == 3
+    assert (
+        three["written_to"].endswith("eval-steps3.json") and Path("stages/teacher/eval.json").read_bytes() == canonical
+    )
+    # ... and refused, by name, where it cannot apply: the paper's parameter-noise student is one-step only.
+    assert main(["eval", "stages/student", "--episodes", "1", "--sampler-steps", "2", "--quiet"]) == 2
+    assert "multistep sampling needs variant trajectory" in capsys.readouterr().err
 
 
 def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(

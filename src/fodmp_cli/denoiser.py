@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from fodmp_cli.api import Decoder
-from fodmp_cli.diffusion import Preconditioning, sample_ode
+from fodmp_cli.diffusion import Level, Preconditioning, sample_ode
 from fodmp_cli.nets import NetShapes
 
 
@@ -30,9 +30,14 @@ class TrajectoryDenoiser(nn.Module):
         return torch.cat([y0, dy0 * self.decoder.grid.dt], dim=-1)
 
     def param_net(
-        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: torch.Tensor
+        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: Level
     ) -> torch.Tensor:
-        """``E``: decoder parameters estimated from the noisy trajectory ``x[B, T, D]`` at noise ``sigma[B]``."""
+        """``E``: decoder parameters estimated from the noisy trajectory ``x[B, T, D]`` at noise ``sigma``
+        (``[B]``, or one float for the whole batch)."""
+        if isinstance(sigma, float):
+            _, _, c_in, c_noise = self.precond.scalar_coefficients(sigma)
+            noise_level = torch.full((x.shape[0],), c_noise, dtype=x.dtype, device=x.device)
+            return self.net(x * c_in, obs, self.state_features(y0, dy0), noise_level)
         _, _, c_in, c_noise = self.precond.coefficients(sigma)
         return self.net(x * c_in.view(-1, 1, 1), obs, self.state_features(y0, dy0), c_noise)
 
@@ -40,11 +45,14 @@ class TrajectoryDenoiser(nn.Module):
         return self.decoder.decode(params, y0, dy0)
 
     def forward(
-        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: torch.Tensor
+        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: Level
     ) -> torch.Tensor:
         """The denoised trajectory ``D(x, sigma)`` ``[B, T, D]``."""
-        c_skip, c_out, _, _ = self.precond.coefficients(sigma)
         pos, _ = self.decode(self.param_net(x, obs, y0, dy0, sigma), y0, dy0)
+        if isinstance(sigma, float):
+            c_skip, c_out, _, _ = self.precond.scalar_coefficients(sigma)
+            return pos if self.precond.kind == "mpd" else c_skip * x + c_out * pos
+        c_skip, c_out, _, _ = self.precond.coefficients(sigma)
         return c_skip.view(-1, 1, 1) * x + c_out.view(-1, 1, 1) * pos
 
     @torch.no_grad()
@@ -65,14 +73,15 @@ class TrajectoryDenoiser(nn.Module):
         # All steps but the last follow the ODE; the last one (to sigma 0) is the denoiser itself, whose
         # parameters are the plan. With c_skip = 0 those are E's output exactly; otherwise the skip term
         # is mixed in and fit() recovers parameters of the result (exact for the chunk decoder).
-        x = sample_ode(lambda xt, s: self(xt, obs, y0, dy0, s), x, sigmas[:-1], solver)
-        last = torch.full((batch,), float(sigmas[-2]), dtype=x.dtype, device=x.device)
+        # One float level per step for the whole batch: planning's fast path (see Preconditioning).
+        x = sample_ode(lambda xt, s: self(xt, obs, y0, dy0, s), x, sigmas[:-1], solver, scalar_levels=True)
+        last = float(sigmas[-2])
         params = self.param_net(x, obs, y0, dy0, last)
         if self.precond.kind == "mpd":
             return params
-        c_skip, c_out, _, _ = self.precond.coefficients(last)
+        c_skip, c_out, _, _ = self.precond.scalar_coefficients(last)
         pos, _ = self.decode(params, y0, dy0)
-        return self.decoder.fit(c_skip.view(-1, 1, 1) * x + c_out.view(-1, 1, 1) * pos, y0, dy0)
+        return self.decoder.fit(c_skip * x + c_out * pos, y0, dy0)
 
 
 def build_denoiser(model_meta: dict) -> TrajectoryDenoiser:

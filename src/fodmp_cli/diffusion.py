@@ -14,6 +14,7 @@ from typing import Literal
 import torch
 
 Denoise = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+Level = torch.Tensor | float  # a noise level per sample ``[B]``, or one Python float for the whole batch
 
 
 def geometric_sigmas(sigma_max: float, sigma_min: float, steps: int) -> torch.Tensor:
@@ -42,6 +43,7 @@ class Preconditioning:
     sigma_data: float = 0.5
 
     def coefficients(self, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``c_skip, c_out, c_in, c_noise`` per sample for ``sigma[B]``."""
         sd2 = self.sigma_data**2
         c_in = 1.0 / torch.sqrt(sigma**2 + sd2)
         c_noise = torch.log(sigma) / 4.0
@@ -50,6 +52,17 @@ class Preconditioning:
         c_skip = sd2 / (sigma**2 + sd2)
         c_out = sigma * self.sigma_data / torch.sqrt(sigma**2 + sd2)
         return c_skip, c_out, c_in, c_noise
+
+    def scalar_coefficients(self, sigma: float) -> tuple[float, float, float, float]:
+        """:meth:`coefficients` for one level shared by the whole batch, as Python floats: planning uses a
+        handful of fixed levels, and float arithmetic on a tensor is one kernel where a tensor of
+        coefficients costs several (at batch 1 the kernels, not the flops, are the latency)."""
+        sd2 = self.sigma_data**2
+        c_in = 1.0 / math.sqrt(sigma**2 + sd2)
+        c_noise = math.log(sigma) / 4.0
+        if self.kind == "mpd":
+            return 0.0, 1.0, c_in, c_noise
+        return sd2 / (sigma**2 + sd2), sigma * self.sigma_data / math.sqrt(sigma**2 + sd2), c_in, c_noise
 
     def loss_weight(self, sigma: torch.Tensor) -> torch.Tensor:
         """MPD trains with unweighted MSE; EDM weights by 1 / c_out^2 so every level has unit target scale."""
@@ -72,8 +85,21 @@ def ode_step(
     sigma: float | torch.Tensor,
     sigma_next: float | torch.Tensor,
     solver: Literal["euler", "heun"],
+    scalar_levels: bool = False,
 ) -> torch.Tensor:
-    """One probability-flow ODE step from ``sigma`` to ``sigma_next`` (scalars or per-sample ``[B]``)."""
+    """One probability-flow ODE step from ``sigma`` to ``sigma_next`` (scalars or per-sample ``[B]``).
+
+    ``scalar_levels``: both levels are Python floats and ``denoise`` takes a float level too (planning's
+    fast path: no per-step tensors of levels); otherwise ``denoise`` gets per-sample ``[B]`` levels.
+    """
+    if scalar_levels:
+        s, s_next = float(sigma), float(sigma_next)
+        d = (x - denoise(x, s)) / s
+        x_next = x + (s_next - s) * d
+        if solver == "euler" or s_next <= 0:
+            return x_next
+        d_next = (x_next - denoise(x_next, s_next)) / s_next
+        return x + (s_next - s) * (d + d_next) / 2
     batch = x.shape[0]
 
     def level(s: float | torch.Tensor) -> torch.Tensor:
@@ -92,11 +118,15 @@ def ode_step(
 
 
 def sample_ode(
-    denoise: Denoise, x: torch.Tensor, sigmas: torch.Tensor, solver: Literal["euler", "heun"] = "euler"
+    denoise: Denoise,
+    x: torch.Tensor,
+    sigmas: torch.Tensor,
+    solver: Literal["euler", "heun"] = "euler",
+    scalar_levels: bool = False,
 ) -> torch.Tensor:
     """Integrate the ODE from ``x`` at ``sigmas[0]`` through each of the descending ``sigmas``."""
     for s, s_next in zip(sigmas[:-1].tolist(), sigmas[1:].tolist(), strict=True):
-        x = ode_step(denoise, x, s, s_next, solver)
+        x = ode_step(denoise, x, s, s_next, solver, scalar_levels)
     return x
 
 

@@ -35,7 +35,7 @@ from fodmp_cli.api import Decoder
 from fodmp_cli.artifacts import atomic_write_json, load_policy_tensors, manifest, read_policy_metadata, save_policy
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.denoiser import TrajectoryDenoiser, build_denoiser
-from fodmp_cli.diffusion import Preconditioning, karras_sigmas, ode_step
+from fodmp_cli.diffusion import Level, Preconditioning, karras_sigmas, ode_step
 from fodmp_cli.errors import UserError
 from fodmp_cli.nets import NetShapes
 from fodmp_cli.recipe import DistillSection, Recipe
@@ -82,40 +82,53 @@ class ConsistencyStudent(nn.Module):
             return c_skip, 1.0 - c_skip
         return c_skip, (sigma - self.sigma_min) * self.sigma_data / torch.sqrt(sigma**2 + sd2)
 
+    def scalar_consistency_coefficients(self, sigma: float) -> tuple[float, float]:
+        """:meth:`consistency_coefficients` at one level for the whole batch, as floats (planning)."""
+        sd2 = self.sigma_data**2
+        c_skip = sd2 / ((sigma - self.sigma_min) ** 2 + sd2)
+        if self.parametrization == "teacher_init":
+            return c_skip, 1.0 - c_skip
+        return c_skip, (sigma - self.sigma_min) * self.sigma_data / math.sqrt(sigma**2 + sd2)
+
     def _state(self, y0: torch.Tensor, dy0: torch.Tensor) -> torch.Tensor:
         return torch.cat([y0, dy0 * self.decoder.grid.dt], dim=-1)
 
     def _denoised_params(
-        self,
-        net: nn.Module,
-        x: torch.Tensor,
-        obs: torch.Tensor,
-        y0: torch.Tensor,
-        dy0: torch.Tensor,
-        sigma: torch.Tensor,
+        self, net: nn.Module, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: Level
     ) -> torch.Tensor:
-        """Parameters of the teacher-form denoiser ``D(x, sigma)`` computed with network ``net``."""
-        c_skip, c_out, c_in, c_noise = self.precond.coefficients(sigma)
-        params = net(x * c_in.view(-1, 1, 1), obs, self._state(y0, dy0), c_noise)
+        """Parameters of the teacher-form denoiser ``D(x, sigma)`` computed with network ``net``; ``sigma`` is
+        ``[B]`` or one float for the whole batch."""
+        if isinstance(sigma, float):
+            c_skip, c_out, c_in, c_noise = self.precond.scalar_coefficients(sigma)
+            noise_level = torch.full((x.shape[0],), c_noise, dtype=x.dtype, device=x.device)
+            params = net(x * c_in, obs, self._state(y0, dy0), noise_level)
+        else:
+            c_skip, c_out, c_in, c_noise = self.precond.coefficients(sigma)
+            params = net(x * c_in.view(-1, 1, 1), obs, self._state(y0, dy0), c_noise)
+            c_skip, c_out = c_skip.view(-1, 1, 1), c_out.view(-1, 1, 1)
         if self.precond.kind == "mpd":
             return params  # c_skip = 0: the denoised trajectory is decode(params) itself
         pos, _ = self.decode(params, y0, dy0)
-        return self.decoder.fit(c_skip.view(-1, 1, 1) * x + c_out.view(-1, 1, 1) * pos, y0, dy0)
+        return self.decoder.fit(c_skip * x + c_out * pos, y0, dy0)
 
     def forward(
-        self, inp: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: torch.Tensor
+        self, inp: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: Level
     ) -> torch.Tensor:
-        """``f(inp, sigma) -> params[B, P]``; ``inp`` is a trajectory (variant trajectory) or parameters (paper)."""
+        """``f(inp, sigma) -> params[B, P]``; ``inp`` is a trajectory (variant trajectory) or parameters (paper);
+        ``sigma`` is ``[B]`` or one float for the whole batch."""
         if self.variant == "trajectory":
             x, base = inp, self.decoder.fit(inp, y0, dy0)
         else:
             x, base = self.decode(inp, y0, dy0)[0], inp
         est = self._denoised_params(self.net, x, obs, y0, dy0, sigma)
+        if isinstance(sigma, float):
+            c_skip, c_out = self.scalar_consistency_coefficients(sigma)
+            return c_skip * base + c_out * est
         c_skip, c_out = self.consistency_coefficients(sigma)
         return c_skip.view(-1, 1) * base + c_out.view(-1, 1) * est
 
     def teacher_params(
-        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: torch.Tensor
+        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: Level
     ) -> torch.Tensor:
         if self.teacher_net is None:
             raise RuntimeError("this student carries no teacher network")
@@ -143,14 +156,13 @@ class ConsistencyStudent(nn.Module):
         def noise(shape: tuple[int, ...]) -> torch.Tensor:
             return torch.randn(shape, generator=generator).to(obs.device, obs.dtype)
 
-        def level(s: float) -> torch.Tensor:
-            return torch.full((batch,), s, dtype=obs.dtype, device=obs.device)
-
         traj_shape = (batch, self.shapes.pred_steps, self.shapes.dof)
         params: torch.Tensor | None = None
+        paper_noise = self.variant == "paper" and sampler.get("noise") != "teacher_estimate"
         for i, s in enumerate(sigmas):
             if i == 0:
-                x = noise(traj_shape) * s
+                # The paper's one-step student reads parameter noise only: no trajectory noise to draw.
+                x = None if paper_noise else noise(traj_shape) * s
             else:
                 # Multistep consistency sampling: re-noise the current clean estimate to level s.
                 clean, _ = self.decode(params, y0, dy0)
@@ -158,10 +170,10 @@ class ConsistencyStudent(nn.Module):
             if self.variant == "trajectory":
                 inp = x
             elif sampler.get("noise") == "teacher_estimate":
-                inp = self.teacher_params(x, obs, y0, dy0, level(s))
+                inp = self.teacher_params(x, obs, y0, dy0, s)
             else:
                 inp = noise((batch, self.decoder.num_params))  # the paper's theta_T ~ N(0, I)
-            params = self(inp, obs, y0, dy0, level(s))
+            params = self(inp, obs, y0, dy0, s)  # one float level: the fast path
         assert params is not None
         return params
 

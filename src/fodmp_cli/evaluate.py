@@ -20,7 +20,7 @@ import numpy as np
 from fodmp_cli import registry
 from fodmp_cli.artifacts import atomic_write_json, file_sha256, read_policy_metadata
 from fodmp_cli.errors import UserError
-from fodmp_cli.policy import Policy, RecedingHorizonController
+from fodmp_cli.policy import Policy, RecedingHorizonController, sampler_network_calls, sampler_with_steps
 
 WARMUP_PLANS = 5
 
@@ -114,7 +114,9 @@ def run_episode(policy: Policy, plugin: Any, env: Any, seed: int, max_steps: int
     }
 
 
-def _rollouts(policy_path: str, seeds: list[int], max_steps: int | None, threads: int | None) -> str:
+def _rollouts(
+    policy_path: str, seeds: list[int], max_steps: int | None, threads: int | None, sampler_steps: int | None = None
+) -> str:
     """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries)."""
     import torch
 
@@ -122,7 +124,7 @@ def _rollouts(policy_path: str, seeds: list[int], max_steps: int | None, threads
         # Batch-1 plans of small networks are fastest, and steadiest under load, on one intra-op thread.
         torch.set_num_threads(threads)
     warnings.filterwarnings("ignore", category=UserWarning)
-    policy = Policy.from_file(Path(policy_path))
+    policy = Policy.from_file(Path(policy_path), sampler_steps=sampler_steps)
     env_meta = policy.meta["env"]
     plugin_cls = registry.load_env(env_meta["name"])
     plugin = plugin_cls(plugin_cls.Config.model_validate(env_meta["config"]))
@@ -151,11 +153,15 @@ def evaluate(
     max_steps: int | None = None,
     out: Path | None = None,
     quiet: bool = False,
+    sampler_steps: int | None = None,
 ) -> dict[str, Any]:
+    """Roll the policy out on ``episodes`` seeds from ``seed``; ``sampler_steps`` overrides its sampler's step
+    count (the report then goes to ``RUN_DIR/eval-steps{N}.json``, never over the stage's ``eval.json``)."""
     from fodmp_cli.progress import ProgressBar
 
     policy_path = resolve_policy_path(target)
     meta = read_policy_metadata(policy_path)
+    meta = {**meta, "sampler": sampler_with_steps(meta, sampler_steps)}
     seeds = [seed + i for i in range(episodes)]
     overlap = sorted(set(seeds) & set(meta.get("dataset_seeds", [])))
     if overlap:
@@ -166,19 +172,21 @@ def evaluate(
     with ProgressBar("eval", total=episodes, quiet=quiet) as bar:
         if len(chunks) == 1:
             for s in seeds:
-                results.extend(json.loads(_rollouts(str(policy_path), [s], max_steps, 1)))
+                results.extend(json.loads(_rollouts(str(policy_path), [s], max_steps, 1, sampler_steps)))
                 bar.advance(1, status=f"success {sum(r['success'] for r in results)}/{len(results)}")
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(len(chunks)) as pool:
-                pending = [pool.apply_async(_rollouts, (str(policy_path), c, max_steps, 1)) for c in chunks]
+                args = [(str(policy_path), c, max_steps, 1, sampler_steps) for c in chunks]
+                pending = [pool.apply_async(_rollouts, a) for a in args]
                 for job in pending:
                     part = json.loads(job.get())
                     results.extend(part)
                     bar.advance(len(part), status=f"success {sum(r['success'] for r in results)}/{len(results)}")
     results.sort(key=lambda r: r["seed"])
     report = summarize(meta, results, policy_path, time.time() - started)
-    out_path = out if out is not None else (target / "eval.json" if target.is_dir() else None)
+    default_name = "eval.json" if sampler_steps is None else f"eval-steps{sampler_steps}.json"
+    out_path = out if out is not None else (target / default_name if target.is_dir() else None)
     if out_path is not None:
         atomic_write_json(out_path, report)
         report["written_to"] = str(out_path)
@@ -192,11 +200,7 @@ def summarize(meta: dict[str, Any], results: list[dict[str, Any]], policy_path: 
     low, high = wilson_interval(successes, n)
     smooth = {k: float(np.mean([r["smoothness"][k] for r in results])) for k in results[0]["smoothness"]}
     sampler = meta["sampler"]
-    from fodmp_cli.diffusion import network_calls
-
-    calls = (
-        int(sampler["steps"]) if meta["kind"] == "student" else network_calls(int(sampler["steps"]), sampler["solver"])
-    )
+    calls = sampler_network_calls(meta["kind"], sampler)
     return {
         "method": meta["method"],
         "kind": meta["kind"],

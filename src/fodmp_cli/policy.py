@@ -35,10 +35,50 @@ class Plan:
     compute_ms: float
 
 
-class Policy:
-    """Plans from a window of observations and the decoder's initial state."""
+def sampler_with_steps(meta: Mapping[str, Any], steps: int | None) -> dict[str, Any]:
+    """The policy file's sampler, with its step count replaced by ``steps`` where given.
 
-    def __init__(self, meta: dict[str, Any], tensors: Mapping[str, torch.Tensor], seed: int = 0) -> None:
+    A teacher may sample with any number of ODE levels (MPD evaluates at 35, trains recipes at a few); a
+    student takes 1 to ``grid_size`` consistency steps, and the paper's parameter-noise student only one.
+    """
+    sampler = dict(meta["sampler"])
+    if steps is None:
+        return sampler
+    if steps < 1:
+        raise UserError(f"sampler steps must be at least 1, got {steps}")
+    if meta["kind"] == "student":
+        grid = int(sampler["grid_size"])
+        if steps > grid:
+            raise UserError(f"a student takes at most its grid size ({grid}) consistency steps, got {steps}")
+        if steps > 1 and sampler.get("noise") == "standard_normal":
+            raise UserError(
+                "this student starts from parameter noise N(0, I) (variant paper, standard_normal): "
+                "multistep sampling needs variant trajectory or paper_inference_noise teacher_estimate"
+            )
+    sampler["steps"] = int(steps)
+    return sampler
+
+
+def sampler_network_calls(kind: str, sampler: Mapping[str, Any]) -> int:
+    """Network evaluations per plan: a teacher's ODE solver calls; a student's consistency steps, each one
+    preceded by a teacher estimate where the student reads the teacher's estimate of noise."""
+    if kind == "student":
+        per_step = 2 if sampler.get("noise") == "teacher_estimate" else 1
+        return per_step * int(sampler["steps"])
+    from fodmp_cli.diffusion import network_calls
+
+    return network_calls(int(sampler["steps"]), sampler["solver"])
+
+
+class Policy:
+    """Plans from a window of observations and the decoder's initial state.
+
+    ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`).
+    """
+
+    def __init__(
+        self, meta: dict[str, Any], tensors: Mapping[str, torch.Tensor], seed: int = 0, sampler_steps: int | None = None
+    ) -> None:
         from fodmp_cli.denoiser import build_denoiser
 
         self.meta = meta
@@ -66,14 +106,21 @@ class Policy:
         self.dt = float(meta["control_dt"])
         self.dof = int(meta["model"]["dof"])
         self.obs_dim = int(meta["model"]["obs_dim"])
-        self.sampler = dict(meta["sampler"])
+        self.sampler = sampler_with_steps(meta, sampler_steps)
         self.generator = torch.Generator().manual_seed(seed)
         self.times = self.dt * np.arange(1, self.pred_steps + 1)
+        # Env-unit <-> normalized affine maps in numpy: at batch 1 a numpy op on a few numbers costs a fraction
+        # of a torch kernel launch, and planning pays these on every request. float32 like the network, so a
+        # plan's numbers are exactly those the plan server puts on the wire.
+        norm = self.normalizer
+        f32 = lambda t: t.numpy().astype(np.float32)  # noqa: E731
+        self._obs_offset, self._obs_scale = f32(norm.offsets["obs"]), f32(norm.scales["obs"])
+        self._traj_offset, self._traj_scale = f32(norm.offsets["traj"]), f32(norm.scales["traj"])
 
     @classmethod
-    def from_file(cls, path: Path, seed: int = 0) -> Policy:
+    def from_file(cls, path: Path, seed: int = 0, sampler_steps: int | None = None) -> Policy:
         meta = read_policy_metadata(path)
-        return cls(meta, load_policy_tensors(path), seed=seed)
+        return cls(meta, load_policy_tensors(path), seed=seed, sampler_steps=sampler_steps)
 
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
@@ -81,29 +128,26 @@ class Policy:
     @property
     def network_calls(self) -> int:
         """Network evaluations per plan (the sampler steps a user compares across methods)."""
-        if self.kind == "student":
-            return int(self.sampler["steps"])
-        from fodmp_cli.diffusion import network_calls
-
-        return network_calls(int(self.sampler["steps"]), self.sampler["solver"])
+        return sampler_network_calls(self.kind, self.sampler)
 
     @torch.inference_mode()
     def plan_batch(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``obs[B, T_obs, O]``, ``y0/dy0[B, D]`` in env units -> ``params, pos[B,T,D], vel[B,T,D]``."""
         self._check(obs, y0, dy0)
-        norm = self.normalizer
-        obs_n = norm.normalize("obs", torch.as_tensor(obs, dtype=torch.float32).reshape(*obs.shape[:2], -1))
-        y0_n = norm.normalize("traj", torch.as_tensor(y0, dtype=torch.float32))
-        dy0_n = norm.scale_rate("traj", torch.as_tensor(dy0, dtype=torch.float32))
+        batch = obs.shape[0]
+        f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+        obs_n = torch.from_numpy((f32(obs).reshape(batch, self.obs_steps, -1) - self._obs_offset) / self._obs_scale)
+        y0_n = torch.from_numpy((f32(y0) - self._traj_offset) / self._traj_scale)
+        dy0_n = torch.from_numpy(f32(dy0) / self._traj_scale)
         params = (
             self.model.plan_params(obs_n, y0_n, dy0_n, self.sampler, self.generator)
             if self.kind == "student"
             else self.model.sample(obs_n, y0_n, dy0_n, self._teacher_sigmas(), self.sampler["solver"], self.generator)
         )
         pos_n, vel_n = self.model.decode(params, y0_n, dy0_n)
-        pos = norm.unnormalize("traj", pos_n)
-        vel = norm.unscale_rate("traj", vel_n)
-        return params.numpy(), pos.numpy().astype(np.float64), vel.numpy().astype(np.float64)
+        pos = pos_n.numpy() * self._traj_scale + self._traj_offset
+        vel = vel_n.numpy() * self._traj_scale
+        return params.numpy(), pos.astype(np.float64), vel.astype(np.float64)
 
     def plan(self, obs_history: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> Plan:
         """One plan at batch 1 from ``obs_history[T_obs, O]``; times its network plus decode."""

@@ -18,6 +18,15 @@ def eval_command(
     seed: Annotated[int | None, typer.Option("--seed", min=0, help="first episode seed; default: eval.seed")] = None,
     workers: Annotated[int | None, typer.Option("--workers", min=1, help="rollout processes")] = None,
     max_steps: Annotated[int | None, typer.Option("--max-steps", min=1, help="episode length cap")] = None,
+    sampler_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--sampler-steps",
+            min=1,
+            help="sample with this many steps instead of the policy's own (teacher: ODE levels; student: 1-3 "
+            "consistency steps); the report defaults to RUN_DIR/eval-steps{N}.json",
+        ),
+    ] = None,
     out: Annotated[Path | None, typer.Option("--out", help="write the report here (default RUN_DIR/eval.json)")] = None,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
@@ -36,6 +45,7 @@ def eval_command(
         max_steps=max_steps or defaults.get("max_steps"),
         out=out,
         quiet=quiet,
+        sampler_steps=sampler_steps,
     )
     lat = report["latency_ms"]
     text = (

@@ -1,10 +1,17 @@
-"""Residual MLP parameter network: the CPU default (a 3x512 forward is ~0.1 ms at batch 1 here)."""
+"""Residual MLP parameter network: the CPU default.
+
+At batch 1 a forward is a chain of small kernels, so planning latency is as much the number of kernel
+launches as the flops: while planning (inference mode) the noise-conditioning half of the network is
+evaluated once per noise level and folded into the LayerNorm affine of each block (see
+:meth:`ResidualMLP.noise_conditioning`), which leaves one LayerNorm, two Linears, a GELU and an add per block.
+"""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from fodmp_cli.nets.embedding import SigmaEmbedding
@@ -29,6 +36,20 @@ class _FiLMBlock(nn.Module):
         scale, shift = film.chunk(2, dim=-1)
         return h + self.ff(self.norm(h) * (1 + scale) + shift)
 
+    def folded_affine(self, film: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(weight, bias)`` with ``LN(h) * (1 + scale) + shift == layer_norm(h) * weight + bias``."""
+        scale, shift = film.chunk(2, dim=-1)
+        return self.norm.weight * (1 + scale), self.norm.bias * (1 + scale) + shift
+
+    def forward_folded(self, h: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` with the FiLM folded into the LayerNorm: ``weight/bias`` are ``[W]`` (one noise level
+        for the whole batch, one fused kernel) or ``[B, W]``."""
+        if weight.ndim == 1:
+            normed = F.layer_norm(h, self.norm.normalized_shape, weight, bias, self.norm.eps)
+        else:
+            normed = torch.addcmul(bias, F.layer_norm(h, self.norm.normalized_shape, eps=self.norm.eps), weight)
+        return h + self.ff(normed)
+
 
 class ResidualMLP(nn.Module):
     """``E(x[B,T,D], obs[B,To,O], state[B,2D], c_noise[B]) -> params[B,P]``."""
@@ -44,25 +65,34 @@ class ResidualMLP(nn.Module):
         self.head = nn.Linear(width, shapes.num_params)
         nn.init.zeros_(self.head.bias)
         nn.init.normal_(self.head.weight, std=0.02)
-        self._film_cache: dict[tuple, list[torch.Tensor]] = {}
-        self._conditioning_params = [*self.sigma.parameters(), *(p for b in self.blocks for p in b.film.parameters())]
+        self._film_cache: dict[tuple, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        self._conditioning_params = [
+            *self.sigma.parameters(),
+            *(p for b in self.blocks for p in (*b.film.parameters(), *b.norm.parameters())),
+        ]
 
-    def noise_conditioning(self, c_noise: torch.Tensor) -> list[torch.Tensor]:
-        """Per-block FiLM inputs for noise levels ``c_noise[B]``: half the network's weights, but a function
-        of the noise level alone, so inference caches them (a one-step student always plans at sigma_max)."""
-        # Only under inference mode (planning), never during training or EMA/target evaluation under no_grad;
-        # parameter versions in the key make any in-place weight change (load_state_dict, EMA) a cache miss.
-        if self.training or not torch.is_inference_mode_enabled():
-            emb = self.sigma(c_noise)
-            return [block.film(emb) for block in self.blocks]
-        versions = tuple(p._version for p in self._conditioning_params)
+    def noise_conditioning(self, c_noise: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Per-block folded LayerNorm ``(weight, bias)`` for noise levels ``c_noise[B]``, cached while planning.
+
+        The FiLM layers are half the network's weights but a function of the noise level alone, so planning
+        evaluates them once per level (a one-step student always plans at sigma_max, a teacher at its few).
+        Only under inference mode, never in training or EMA/target evaluation under no_grad; parameter
+        versions in the key make any in-place weight change (load_state_dict, EMA) a cache miss.
+        """
+        # Weights made under inference mode carry no version counter (and cannot change outside it).
+        versions = tuple(-1 if p.is_inference() else p._version for p in self._conditioning_params)
         key = (versions, c_noise.shape[0], c_noise.dtype, c_noise.device, c_noise.cpu().numpy().tobytes())
         cached = self._film_cache.get(key)
         if cached is None:
             if len(self._film_cache) >= 64:  # noise levels of a sampler are few; never grow without bound
                 self._film_cache.clear()
             emb = self.sigma(c_noise)
-            cached = self._film_cache[key] = [block.film(emb) for block in self.blocks]
+            uniform = bool((c_noise == c_noise.reshape(-1)[:1]).all())  # one level for the whole batch
+            cached = []
+            for block in self.blocks:
+                weight, bias = block.folded_affine(block.film(emb[:1] if uniform else emb))
+                cached.append((weight[0], bias[0]) if uniform else (weight, bias))
+            self._film_cache[key] = cached
         return cached
 
     def train(self, mode: bool = True) -> ResidualMLP:
@@ -72,6 +102,11 @@ class ResidualMLP(nn.Module):
     def forward(self, x: torch.Tensor, obs: torch.Tensor, state: torch.Tensor, c_noise: torch.Tensor) -> torch.Tensor:
         batch = x.shape[0]
         h = self.inp(torch.cat([x.reshape(batch, -1), obs.reshape(batch, -1), state], dim=-1))
-        for block, film in zip(self.blocks, self.noise_conditioning(c_noise), strict=True):
-            h = block(h, film)
+        if self.training or not torch.is_inference_mode_enabled():
+            emb = self.sigma(c_noise)
+            for block in self.blocks:
+                h = block(h, block.film(emb))
+        else:
+            for block, (weight, bias) in zip(self.blocks, self.noise_conditioning(c_noise), strict=True):
+                h = block.forward_folded(h, weight, bias)
         return self.head(self.out_norm(h))
