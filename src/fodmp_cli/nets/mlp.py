@@ -42,13 +42,15 @@ class _FiLMBlock(nn.Module):
         return self.norm.weight * (1 + scale), self.norm.bias * (1 + scale) + shift
 
     def forward_folded(self, h: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-        """:meth:`forward` with the FiLM folded into the LayerNorm: ``weight/bias`` are ``[W]`` (one noise level
-        for the whole batch, one fused kernel) or ``[B, W]``."""
+        """Inference-time :meth:`forward` with the FiLM folded into the LayerNorm: ``weight/bias`` are ``[W]``
+        (one noise level for the whole batch, one fused kernel) or ``[B, W]``. Functional calls, no dropout:
+        at batch 1 each module call's Python overhead is a sizeable part of a 512-wide layer's time."""
         if weight.ndim == 1:
             normed = F.layer_norm(h, self.norm.normalized_shape, weight, bias, self.norm.eps)
         else:
             normed = torch.addcmul(bias, F.layer_norm(h, self.norm.normalized_shape, eps=self.norm.eps), weight)
-        return h + self.ff(normed)
+        first, last = self.ff[0], self.ff[3]
+        return h + F.linear(F.gelu(F.linear(normed, first.weight, first.bias)), last.weight, last.bias)
 
 
 class ResidualMLP(nn.Module):
@@ -106,7 +108,9 @@ class ResidualMLP(nn.Module):
             emb = self.sigma(c_noise)
             for block in self.blocks:
                 h = block(h, block.film(emb))
-        else:
-            for block, (weight, bias) in zip(self.blocks, self.noise_conditioning(c_noise), strict=True):
-                h = block.forward_folded(h, weight, bias)
-        return self.head(self.out_norm(h))
+            return self.head(self.out_norm(h))
+        for block, (weight, bias) in zip(self.blocks, self.noise_conditioning(c_noise), strict=True):
+            h = block.forward_folded(h, weight, bias)
+        norm = self.out_norm
+        h = F.layer_norm(h, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
+        return F.linear(h, self.head.weight, self.head.bias)
