@@ -1,7 +1,8 @@
 """The paper's Table I on this machine: DP, ManiCM-style, MPD and FODMP side by side, same data, same seeds.
 
 For each recipe: one dataset (collect), then for each decoder (chunk -> DP/ManiCM, prodmp -> MPD/FODMP) a teacher
-and its distilled student, each evaluated on the same held-out seeds. Writes JSON and a markdown table.
+and its distilled student, each evaluated on the same held-out seeds, and the teacher at one sampler step (its
+one-step denoiser: the ablation that shows what distillation adds). Writes JSON and a markdown table.
 
     python benchmarks/methods.py --recipes recipes/metaworld-push.yaml recipes/metaworld-reach.yaml \
         --episodes 50 --out benchmarks/results/methods.json
@@ -68,18 +69,22 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
             lambda resume, r=recipe: distill(r, resume=resume, quiet=args.quiet),
         )
         t2 = time.time()
-        for label, run_dir, seconds in (("teacher", teacher_dir, t1 - t0), ("student", student_dir, t2 - t1)):
-            evaluate(
+        evaluations = [("teacher", teacher_dir, t1 - t0, None), ("student", student_dir, t2 - t1, None)]
+        if args.one_step_teacher:
+            evaluations.insert(1, ("teacher@1", teacher_dir, 0.0, 1))
+        for label, run_dir, seconds, sampler_steps in evaluations:
+            report = evaluate(
                 run_dir,
                 episodes=args.episodes,
                 seed=recipe.eval.seed,
                 workers=args.workers,
                 max_steps=recipe.eval.max_steps,
                 quiet=args.quiet,
-            )  # writes run_dir/eval.json, which table.row() reads
+                sampler_steps=sampler_steps,
+            )  # writes run_dir/eval.json (or eval-steps1.json), which table.row() reads
             rows.append(
                 {
-                    **report_row(run_dir / "eval.json"),
+                    **report_row(Path(report["written_to"])),
                     "recipe": recipe.name,
                     "role": label,
                     "train_seconds_this_call": seconds,
@@ -96,6 +101,12 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--set", action="append", help="recipe override applied to every recipe")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/methods.json"))
+    parser.add_argument(
+        "--one-step-teacher",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also evaluate each teacher at one sampler step: what distillation has to beat",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
     started = time.time()

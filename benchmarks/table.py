@@ -14,7 +14,9 @@ def row(path: Path) -> dict:
     r = json.loads(path.read_text())
     return {
         "report": str(path),
-        "method": r["method"],
+        # A policy evaluated at another step count than its own is another row: e.g. "mpd@1", the teacher's
+        # one-step denoiser, the baseline a one-step student has to beat.
+        "method": r["method"] if r.get("sampler_steps_override") is None else f"{r['method']}@{r['sampler_steps']}",
         "env": r["env"],
         "task": r["env_config"].get("task") or r["env_config"].get("obs_mode"),
         "episodes": r["episodes"],

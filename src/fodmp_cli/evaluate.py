@@ -184,7 +184,7 @@ def evaluate(
                     results.extend(part)
                     bar.advance(len(part), status=f"success {sum(r['success'] for r in results)}/{len(results)}")
     results.sort(key=lambda r: r["seed"])
-    report = summarize(meta, results, policy_path, time.time() - started)
+    report = summarize(meta, results, policy_path, time.time() - started, sampler_override=sampler_steps)
     default_name = "eval.json" if sampler_steps is None else f"eval-steps{sampler_steps}.json"
     out_path = out if out is not None else (target / default_name if target.is_dir() else None)
     if out_path is not None:
@@ -193,7 +193,13 @@ def evaluate(
     return report
 
 
-def summarize(meta: dict[str, Any], results: list[dict[str, Any]], policy_path: Path, seconds: float) -> dict[str, Any]:
+def summarize(
+    meta: dict[str, Any],
+    results: list[dict[str, Any]],
+    policy_path: Path,
+    seconds: float,
+    sampler_override: int | None = None,
+) -> dict[str, Any]:
     n = len(results)
     successes = sum(r["success"] for r in results)
     plan_ms = np.array([ms for r in results for ms in r["plan_ms"]])
@@ -217,6 +223,7 @@ def summarize(meta: dict[str, Any], results: list[dict[str, Any]], policy_path: 
         "sampler_steps": int(sampler["steps"]),
         "network_calls_per_plan": calls,
         "sampler": sampler,
+        "sampler_steps_override": sampler_override,  # None: the policy's own sampler
         "latency_ms": {
             "p50": float(np.percentile(plan_ms, 50)),
             "p99": float(np.percentile(plan_ms, 99)),
