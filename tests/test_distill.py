@@ -112,6 +112,42 @@ def test_pseudo_huber_is_quadratic_near_zero_and_linear_far_away() -> None:
     assert abs(float(pseudo_huber(big)) - 20.0) < 1e-2
 
 
+@pytest.mark.parametrize("top_input", ["teacher_estimate", "inference_noise"])
+def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_level(top_input: str) -> None:
+    torch.manual_seed(0)
+    meta = model_meta("paper")
+    teacher, student = build_denoiser(meta).eval(), build_student(meta)
+    cfg = DistillSection(variant="paper", grid_size=4, paper_top_input=top_input)
+    windows = bimodal_windows(64, torch.Generator().manual_seed(0))
+    task = ConsistencyDistillationTask(windows, None, teacher, cfg)
+    seen: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    class Recording(torch.nn.Module):  # wraps the student the way DDP does (``.module``)
+        def __init__(self) -> None:
+            super().__init__()
+            self.module = student
+
+        def forward(self, inp, obs, y0, dy0, sigma):
+            seen.append((inp.detach().clone(), sigma.clone()))
+            return self.module(inp, obs, y0, dy0, sigma)
+
+    batch = task.sample_batch(torch.Generator().manual_seed(1), 256, torch.device("cpu"))
+    task._consistency_loss(Recording(), student, batch, torch.Generator().manual_seed(2))
+    inp, top = seen[0][0], seen[0][1] == cfg.sigma_max
+    assert 0 < int(top.sum()) < 256
+    # The teacher's estimate of one noisy trajectory is the same function everywhere below the top level ...
+    estimate_std = float(inp[~top].std())
+    if top_input == "teacher_estimate":
+        assert float(inp[top].std()) < 3 * estimate_std
+    else:  # ... while N(0, I) parameter noise at the top level has unit spread.
+        assert abs(float(inp[top].std()) - 1.0) < 0.15 and estimate_std < 0.7
+
+
+def test_inference_noise_at_the_top_level_needs_standard_normal_inference() -> None:
+    with pytest.raises(ValueError, match="paper_top_input: inference_noise"):
+        DistillSection(paper_top_input="inference_noise", paper_inference_noise="teacher_estimate")
+
+
 def bimodal_windows(n: int, generator: torch.Generator) -> Windows:
     """1-DoF plans from 0 that rise to +0.8 or fall to -0.8 (equal odds) along a smooth profile."""
     sign = torch.where(torch.rand(n, generator=generator) < 0.5, -1.0, 1.0)

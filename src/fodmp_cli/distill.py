@@ -6,7 +6,9 @@ Two variants, both trained against a frozen teacher taking one ODE step over ``s
   teacher network's estimate at the noisy trajectory, and is held consistent with the target network at
   ``theta_hat_n = E(tau_hat_n)``. The paper's inference loop then feeds it ``theta_T ~ N(0, I)``, which is not
   the distribution it was trained on; ``distill.paper_inference_noise: teacher_estimate`` feeds it what it saw
-  in training instead (the teacher's estimate of trajectory noise; one more network call).
+  in training instead (the teacher's estimate of trajectory noise; one more network call), and
+  ``distill.paper_top_input: inference_noise`` instead trains the top grid level on ``theta_T ~ N(0, I)`` so the
+  paper's one-call inference meets its training input.
 * ``trajectory`` -- self-consistent: the student reads the noisy trajectory ``tau_{n+k}`` itself and outputs
   parameters, with the boundary term applied to the least-squares fit of its input, so inference starts from
   trajectory noise ``N(0, sigma_max^2 I)`` exactly as in training.
@@ -259,6 +261,12 @@ class ConsistencyDistillationTask:
             else:
                 student_in = self._teacher_params(student, tau_nk, batch, t_nk)
                 target_in = self._teacher_params(student, tau_hat_n, batch, t_n)
+                if cfg.paper_top_input == "inference_noise":
+                    # At the top level the student reads what one-step inference will feed it, theta_T ~ N(0, I),
+                    # and is held to the same target: it learns the teacher's endpoint given the observation.
+                    top = (n + k == cfg.grid_size - 1).view(-1, 1)
+                    theta_t = torch.randn(student_in.shape, generator=generator).to(student_in)
+                    student_in = torch.where(top, theta_t, student_in)
             target = target_net(target_in, obs, y0, dy0, t_n)
         pred = model(student_in, obs, y0, dy0, t_nk)
         if cfg.distance_space == "trajectory":

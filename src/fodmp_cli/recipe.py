@@ -154,12 +154,23 @@ class DistillSection(Section):
         description="variant paper only: theta_T ~ N(0, I) as the paper's inference loop says, or the teacher's "
         "parameter estimate of trajectory noise N(0, sigma_max^2) (what the student saw in training; one more call)",
     )
+    paper_top_input: Literal["teacher_estimate", "inference_noise"] = Field(
+        "teacher_estimate",
+        description="variant paper only: what the student reads at the top grid level in training: the teacher's "
+        "estimate E(tau_T) (Algorithm 1 as written) or the inference loop's theta_T ~ N(0, I), so that one-step "
+        "inference from N(0, I) meets the input it was trained on",
+    )
     inference_steps: int = Field(1, ge=1, le=3)
 
     @model_validator(mode="after")
     def _grid(self) -> DistillSection:
         if self.sigma_min >= self.sigma_max:
             raise ValueError(f"sigma_min ({self.sigma_min}) must be below sigma_max ({self.sigma_max})")
+        if self.paper_top_input == "inference_noise" and self.paper_inference_noise != "standard_normal":
+            raise ValueError(
+                "paper_top_input: inference_noise trains the top level on N(0, I) parameter noise; it needs "
+                "paper_inference_noise: standard_normal"
+            )
         if self.skip >= self.grid_size:
             raise ValueError(f"skip ({self.skip}) must be smaller than grid_size ({self.grid_size})")
         return self
