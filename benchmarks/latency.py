@@ -7,7 +7,8 @@
 teacher at MPD's evaluation setting of 35 ODE levels.
 
 Plans use a fixed observation window from the policy's own normalizer range, after warm-up, on one
-intra-op thread (the serving default). Run it on a quiet machine: it measures wall-clock time.
+intra-op thread (the serving default); the policies take turns plan by plan, so their ratios hold even when the
+machine's speed drifts. Run it on a quiet machine all the same: it measures wall-clock time.
 """
 
 from __future__ import annotations
@@ -32,32 +33,55 @@ def parse_target(text: str) -> tuple[Path, int | None]:
     return Path(path), int(steps)
 
 
-def measure(target: str, plans: int, warmup: int) -> dict:
-    path, steps = parse_target(target)
-    policy = Policy.from_file(resolve_policy_path(path), sampler_steps=steps)
-    obs_offset = policy.normalizer.offsets["obs"].numpy()
-    traj_offset = policy.normalizer.offsets["traj"].numpy()
-    obs = np.tile(obs_offset, (policy.obs_steps, 1))
-    y0, dy0 = traj_offset.copy(), np.zeros_like(traj_offset)
-    for _ in range(warmup):
-        policy.plan(obs, y0, dy0)
-    times = []
-    for _ in range(plans):
+class Subject:
+    """One policy under test, with a fixed observation window from its own normalizer range."""
+
+    def __init__(self, target: str) -> None:
+        path, steps = parse_target(target)
+        self.target = target
+        self.policy = Policy.from_file(resolve_policy_path(path), sampler_steps=steps)
+        traj_offset = self.policy.normalizer.offsets["traj"].numpy()
+        self.obs = np.tile(self.policy.normalizer.offsets["obs"].numpy(), (self.policy.obs_steps, 1))
+        self.y0, self.dy0 = traj_offset.copy(), np.zeros_like(traj_offset)
+        self.times: list[float] = []
+
+    def plan_ms(self) -> float:
         start = time.perf_counter()
-        policy.plan(obs, y0, dy0)
-        times.append((time.perf_counter() - start) * 1000)
-    ms = np.array(times)
-    return {
-        "policy": target,
-        "method": policy.method,
-        "kind": policy.kind,
-        "network_calls": policy.network_calls,
-        "p50_ms": float(np.percentile(ms, 50)),
-        "p99_ms": float(np.percentile(ms, 99)),
-        "mean_ms": float(ms.mean()),
-        "plans": plans,
-        "threads": torch.get_num_threads(),
-    }
+        self.policy.plan(self.obs, self.y0, self.dy0)
+        return (time.perf_counter() - start) * 1000
+
+    def row(self) -> dict:
+        ms = np.array(self.times)
+        return {
+            "policy": self.target,
+            "method": self.policy.method,
+            "kind": self.policy.kind,
+            "network_calls": self.policy.network_calls,
+            "p50_ms": float(np.percentile(ms, 50)),
+            "p99_ms": float(np.percentile(ms, 99)),
+            "mean_ms": float(ms.mean()),
+            "plans": len(ms),
+            "threads": torch.get_num_threads(),
+        }
+
+
+def measure(targets: list[str], plans: int, warmup: int, sequential: bool = False) -> list[dict]:
+    """Round robin by default: plan i of every policy runs before plan i + 1 of any, so a shared machine's slow
+    and fast moments fall on all policies alike. It is also the colder measurement: each plan starts after other
+    weights went through the caches, as on a robot where the simulator runs between plans. ``sequential``
+    times each policy's plans back to back instead (warm caches: the best case)."""
+    subjects = [Subject(t) for t in targets]
+    for subject in subjects:
+        for _ in range(warmup):
+            subject.plan_ms()
+    if sequential:
+        for subject in subjects:
+            subject.times.extend(subject.plan_ms() for _ in range(plans))
+    else:
+        for _ in range(plans):
+            for subject in subjects:
+                subject.times.append(subject.plan_ms())
+    return [s.row() for s in subjects]
 
 
 def main() -> None:
@@ -66,11 +90,12 @@ def main() -> None:
     parser.add_argument("--plans", type=int, default=500)
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--sequential", action="store_true", help="each policy's plans back to back (warm caches)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/latency.json"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    rows = [measure(p, args.plans, args.warmup) for p in args.policies]
-    result = {"rows": rows}
+    rows = measure(args.policies, args.plans, args.warmup, args.sequential)
+    result = {"rows": rows, "order": "sequential" if args.sequential else "round_robin"}
     if len(rows) >= 2:
         result["speedup_p50_first_over_others"] = [rows[0]["p50_ms"] / r["p50_ms"] for r in rows[1:]]
     args.out.parent.mkdir(parents=True, exist_ok=True)
