@@ -143,7 +143,10 @@ def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_
         assert abs(float(inp[top].std()) - 1.0) < 0.15 and estimate_std < 0.7
 
 
-def test_inference_noise_at_the_top_level_needs_standard_normal_inference() -> None:
+def test_top_level_input_follows_the_inference_noise_unless_set() -> None:
+    assert DistillSection().top_input == "inference_noise"
+    assert DistillSection(paper_inference_noise="teacher_estimate").top_input == "teacher_estimate"
+    assert DistillSection(paper_top_input="teacher_estimate").top_input == "teacher_estimate"  # Algorithm 1 literally
     with pytest.raises(ValueError, match="paper_top_input: inference_noise"):
         DistillSection(paper_top_input="inference_noise", paper_inference_noise="teacher_estimate")
 
@@ -198,8 +201,10 @@ def end_statistics(end: torch.Tensor) -> tuple[float, float]:
     return float((end > 0).double().mean()), float((end.abs() - 0.8).abs().mean())
 
 
-@pytest.mark.parametrize("variant", ["trajectory", "paper"])
-def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: str) -> None:
+@pytest.mark.parametrize(
+    ("variant", "top_input"), [("trajectory", None), ("paper", "teacher_estimate"), ("paper", "inference_noise")]
+)
+def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: str, top_input: str | None) -> None:
     gen = torch.Generator().manual_seed(0)
     windows = bimodal_windows(512, gen)
     torch.manual_seed(0)
@@ -214,7 +219,14 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: 
     assert 0.35 < frac < 0.65 and err < 0.25, (frac, err)  # the teacher itself has learned both modes
 
     cfg = DistillSection(
-        steps=400, variant=variant, grid_size=10, sigma_min=0.05, sigma_max=5.0, teacher_solver="heun", target_ema=0.95
+        steps=400,
+        variant=variant,
+        grid_size=10,
+        sigma_min=0.05,
+        sigma_max=5.0,
+        teacher_solver="heun",
+        target_ema=0.95,
+        **({"paper_top_input": top_input} if top_input else {}),
     )
     meta = model_meta(variant)
     student = build_student(meta)
@@ -235,5 +247,10 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: 
         student.train(), task, settings(400, 1e-3, {"target": 0.95}), tmp_path / "student", quiet=True
     ).ema.eval()
     frac1, err1 = end_statistics(student_end(trained))
+    if top_input == "inference_noise":
+        # The documented trade-off: trained on N(0, I) at the top level, whose draws say nothing about the mode,
+        # the student returns the teacher's mean plan for the observation; here, between the two modes.
+        assert err1 > 0.5, (frac1, err1)
+        return
     # One network call now reproduces the teacher's 10-step distribution: both modes, as sharp.
     assert 0.3 < frac1 < 0.7 and err1 < 0.25 and abs(err1 - err) < 0.1, (frac1, err1, err)

@@ -6,9 +6,9 @@ Two variants, both trained against a frozen teacher taking one ODE step over ``s
   teacher network's estimate at the noisy trajectory, and is held consistent with the target network at
   ``theta_hat_n = E(tau_hat_n)``. The paper's inference loop then feeds it ``theta_T ~ N(0, I)``, which is not
   the distribution it was trained on; ``distill.paper_inference_noise: teacher_estimate`` feeds it what it saw
-  in training instead (the teacher's estimate of trajectory noise; one more network call), and
-  ``distill.paper_top_input: inference_noise`` instead trains the top grid level on ``theta_T ~ N(0, I)`` so the
-  paper's one-call inference meets its training input.
+  in training instead (the teacher's estimate of trajectory noise; one more network call). By default
+  (``distill.paper_top_input: auto``) the top grid level trains on what inference feeds: ``theta_T ~ N(0, I)``
+  for the paper's one-call inference; ``paper_top_input: teacher_estimate`` is Algorithm 1 to the letter.
 * ``trajectory`` -- self-consistent: the student reads the noisy trajectory ``tau_{n+k}`` itself and outputs
   parameters, with the boundary term applied to the least-squares fit of its input, so inference starts from
   trajectory noise ``N(0, sigma_max^2 I)`` exactly as in training.
@@ -261,7 +261,7 @@ class ConsistencyDistillationTask:
             else:
                 student_in = self._teacher_params(student, tau_nk, batch, t_nk)
                 target_in = self._teacher_params(student, tau_hat_n, batch, t_n)
-                if cfg.paper_top_input == "inference_noise":
+                if cfg.top_input == "inference_noise":
                     # At the top level the student reads what one-step inference will feed it, theta_T ~ N(0, I),
                     # and is held to the same target: it learns the teacher's endpoint given the observation.
                     top = (n + k == cfg.grid_size - 1).view(-1, 1)
@@ -366,7 +366,7 @@ def distill(
             "teacher_estimate": f"teacher estimate E(tau_T) of trajectory noise N(0, {cfg.sigma_max}^2 I)",
         }[_noise_name(cfg)],
     }
-    distill_settings = cfg.model_dump(mode="json")
+    distill_settings = {**cfg.model_dump(mode="json"), "top_input_resolved": cfg.top_input}
     meta = policy_meta(
         recipe,
         data.spec,

@@ -122,8 +122,8 @@ class DistillSection(Section):
     run_dir: str = "runs/{name}/student"
     variant: Literal["trajectory", "paper"] = Field(
         "paper",
-        description="paper: Algorithm 1 as written (the default: better on every task measured, see README); "
-        "trajectory: the student reads the noisy trajectory itself",
+        description="paper (default, better on every task measured, see README): Algorithm 1, the student reads the "
+        "teacher network's parameter estimate; trajectory: the student reads the noisy trajectory itself",
     )
     steps: int = Field(8000, ge=1)
     batch_size: int = Field(256, ge=1)
@@ -154,11 +154,14 @@ class DistillSection(Section):
         description="variant paper only: theta_T ~ N(0, I) as the paper's inference loop says, or the teacher's "
         "parameter estimate of trajectory noise N(0, sigma_max^2) (what the student saw in training; one more call)",
     )
-    paper_top_input: Literal["teacher_estimate", "inference_noise"] = Field(
-        "teacher_estimate",
-        description="variant paper only: what the student reads at the top grid level in training: the teacher's "
-        "estimate E(tau_T) (Algorithm 1 as written) or the inference loop's theta_T ~ N(0, I), so that one-step "
-        "inference from N(0, I) meets the input it was trained on",
+    paper_top_input: Literal["auto", "teacher_estimate", "inference_noise"] = Field(
+        "auto",
+        description="variant paper only: what the student reads at the top grid level in training. auto (default): "
+        "what its inference will feed it, theta_T ~ N(0, I) with paper_inference_noise standard_normal, the "
+        "teacher's estimate otherwise; teacher_estimate: E(tau_T), Algorithm 1 as written; inference_noise: N(0, I). "
+        "Trained on N(0, I), the one-step student returns the teacher's typical plan for an observation: right "
+        "when the teacher is (near) unimodal per observation, as on every task measured; for a teacher with several "
+        "modes per observation use paper_inference_noise teacher_estimate or variant trajectory (README)",
     )
     inference_steps: int = Field(1, ge=1, le=3)
 
@@ -174,6 +177,13 @@ class DistillSection(Section):
         if self.skip >= self.grid_size:
             raise ValueError(f"skip ({self.skip}) must be smaller than grid_size ({self.grid_size})")
         return self
+
+    @property
+    def top_input(self) -> str:
+        """``paper_top_input`` with ``auto`` resolved: the top level trains on what inference will feed."""
+        if self.paper_top_input != "auto":
+            return self.paper_top_input
+        return "inference_noise" if self.paper_inference_noise == "standard_normal" else "teacher_estimate"
 
 
 class EvalSection(Section):
