@@ -7,16 +7,27 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
+
+
+def sampler_override(report: dict, path: Path) -> int | None:
+    """The ``--sampler-steps`` a report was made with: recorded in it, or (reports from before it was recorded)
+    read from eval's default file name for it, ``eval-steps{N}.json``."""
+    if report.get("sampler_steps_override") is not None:
+        return int(report["sampler_steps_override"])
+    match = re.fullmatch(r"eval-steps(\d+)(?:-.*)?\.json", path.name)
+    return int(match.group(1)) if match else None
 
 
 def row(path: Path) -> dict:
     r = json.loads(path.read_text())
+    override = sampler_override(r, path)
     return {
         "report": str(path),
         # A policy evaluated at another step count than its own is another row: e.g. "mpd@1", the teacher's
         # one-step denoiser, the baseline a one-step student has to beat.
-        "method": r["method"] if r.get("sampler_steps_override") is None else f"{r['method']}@{r['sampler_steps']}",
+        "method": r["method"] if override is None else f"{r['method']}@{override}",
         "env": r["env"],
         "task": r["env_config"].get("task") or r["env_config"].get("obs_mode"),
         "episodes": r["episodes"],
@@ -32,17 +43,21 @@ def row(path: Path) -> dict:
     }
 
 
-def markdown(rows: list[dict]) -> str:
+def markdown(rows: list[dict], latency: bool = True) -> str:
+    """One row per report; ``latency=False`` leaves out eval's in-situ plan latencies (meaningless when the
+    evaluations shared a loaded machine: measure those with benchmarks/latency.py instead)."""
+    lat_head, lat_rule = ("p50 ms | p99 ms | ", "---|---|") if latency else ("", "")
     out = [
-        "| env | task | method | success (95% CI) | score | calls/plan | p50 ms | p99 ms | mean sq. jerk | seeds |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"| env | task | method | success (95% CI) | score | calls/plan | {lat_head}mean sq. jerk | seeds |",
+        f"|---|---|---|---|---|---|{lat_rule}---|---|",
     ]
     for r in rows:
         lo, hi = r["success_ci95"]
+        lat = f"{r['latency_p50_ms']:.2f} | {r['latency_p99_ms']:.2f} | " if latency else ""
         out.append(
             f"| {r['env']} | {r['task']} | {r['method']} | {r['success_rate']:.0%} ({lo:.0%}-{hi:.0%}) | "
-            f"{r['mean_score']:.3f} | {r['network_calls_per_plan']} | {r['latency_p50_ms']:.2f} | "
-            f"{r['latency_p99_ms']:.2f} | {r['mean_squared_jerk']:.3g} | {r['seeds']} |"
+            f"{r['mean_score']:.3f} | {r['network_calls_per_plan']} | {lat}{r['mean_squared_jerk']:.3g} | "
+            f"{r['seeds']} |"
         )
     return "\n".join(out)
 
@@ -51,12 +66,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("reports", nargs="+", type=Path)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/table.json"))
+    parser.add_argument("--no-latency", action="store_true", help="leave out eval's in-situ latency columns")
     args = parser.parse_args()
     rows = [row(p) for p in args.reports]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"rows": rows}, indent=2))
     print(json.dumps({"rows": rows}, indent=2))
-    print(markdown(rows))
+    print(markdown(rows, latency=not args.no_latency))
 
 
 if __name__ == "__main__":
