@@ -14,8 +14,9 @@ from pathlib import Path
 def sampler_override(report: dict, path: Path) -> int | None:
     """The ``--sampler-steps`` a report was made with: recorded in it, or (reports from before it was recorded)
     read from eval's default file name for it, ``eval-steps{N}.json``."""
-    if report.get("sampler_steps_override") is not None:
-        return int(report["sampler_steps_override"])
+    if "sampler_steps_override" in report:
+        value = report["sampler_steps_override"]
+        return None if value is None else int(value)
     match = re.fullmatch(r"eval-steps(\d+)(?:-.*)?\.json", path.name)
     return int(match.group(1)) if match else None
 

@@ -98,3 +98,32 @@ def test_mlp_folded_noise_conditioning_matches_training_forward_and_follows_weig
             torch.testing.assert_close(net(x, obs, state, c_noise), changed, rtol=1e-5, atol=1e-6)
         assert not torch.allclose(changed, reference, atol=1e-3)
         reference = changed
+
+
+def test_mlp_conditioning_cache_follows_replaced_weights_and_loads_under_inference_mode() -> None:
+    torch.manual_seed(0)
+    x, obs, state, c_noise = inputs()
+    donor = build_network("mlp", SHAPES, **SIZES).eval()
+    with torch.no_grad():
+        for p in donor.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+        expected = donor(x, obs, state, c_noise)
+    for load in ("assign", "attribute", "inference_mode"):
+        if load == "inference_mode":
+            with torch.inference_mode():  # weights made here are inference tensors (no version counter)
+                net = build_network("mlp", SHAPES, **SIZES).eval()
+                net(x, obs, state, c_noise)  # fills the cache
+                net.load_state_dict(donor.state_dict())
+                torch.testing.assert_close(net(x, obs, state, c_noise), expected, rtol=1e-5, atol=1e-6)
+            continue
+        net = build_network("mlp", SHAPES, **SIZES).eval()
+        with torch.inference_mode():
+            net(x, obs, state, c_noise)
+        if load == "assign":
+            net.load_state_dict(donor.state_dict(), assign=True)
+        else:
+            for mine, theirs in zip(net.modules(), donor.modules(), strict=True):
+                for name, _ in list(mine.named_parameters(recurse=False)):
+                    setattr(mine, name, torch.nn.Parameter(getattr(theirs, name).detach().clone()))
+        with torch.inference_mode():
+            torch.testing.assert_close(net(x, obs, state, c_noise), expected, rtol=1e-5, atol=1e-6)

@@ -28,8 +28,8 @@ def test_sampler_steps_override_and_its_limits() -> None:
     assert sampler_with_steps(TEACHER, None) == TEACHER["sampler"]
     assert sampler_with_steps(TEACHER, 35)["steps"] == 35 and TEACHER["sampler"]["steps"] == 10  # a copy
     assert sampler_with_steps(student("trajectory"), 3)["steps"] == 3
-    with pytest.raises(UserError, match="at most its grid size"):
-        sampler_with_steps(student("trajectory"), 11)
+    with pytest.raises(UserError, match="1 to 3 consistency steps"):
+        sampler_with_steps(student("trajectory"), 4)
     with pytest.raises(UserError, match="multistep sampling needs variant trajectory"):
         sampler_with_steps(student("standard_normal"), 2)
     with pytest.raises(UserError, match="at least 1"):

@@ -138,8 +138,9 @@ class ConsistencyStudent(nn.Module):
 
     # -- inference ------------------------------------------------------------------------------------
     @functools.lru_cache(maxsize=8)  # noqa: B019 - a handful of (steps, grid) pairs per student, on the hot path
-    def sampling_sigmas(self, steps: int, grid_size: int) -> tuple[float, ...]:
-        grid = karras_sigmas(self.sigma_max, self.sigma_min, grid_size)
+    def sampling_sigmas(self, steps: int, grid_size: int, rho: float = 7.0) -> tuple[float, ...]:
+        """``steps`` levels of the training grid, from sigma_max down (rho 7 for files that do not record it)."""
+        grid = karras_sigmas(self.sigma_max, self.sigma_min, grid_size, rho)
         index = torch.linspace(0, grid_size - 1, steps + 1).round().long()[:-1]
         return tuple(float(grid[i]) for i in index)
 
@@ -153,7 +154,7 @@ class ConsistencyStudent(nn.Module):
         generator: torch.Generator,
     ) -> torch.Tensor:
         batch = obs.shape[0]
-        sigmas = self.sampling_sigmas(int(sampler["steps"]), int(sampler["grid_size"]))
+        sigmas = self.sampling_sigmas(int(sampler["steps"]), int(sampler["grid_size"]), float(sampler.get("rho", 7.0)))
 
         def noise(shape: tuple[int, ...]) -> torch.Tensor:
             return torch.randn(shape, generator=generator).to(obs.device, obs.dtype)
@@ -357,6 +358,7 @@ def distill(
     sampler = {
         "steps": cfg.inference_steps,
         "grid_size": cfg.grid_size,
+        "rho": cfg.rho,
         "sigma_min": cfg.sigma_min,
         "sigma_max": cfg.sigma_max,
         "noise": _noise_name(cfg),
@@ -366,7 +368,9 @@ def distill(
             "teacher_estimate": f"teacher estimate E(tau_T) of trajectory noise N(0, {cfg.sigma_max}^2 I)",
         }[_noise_name(cfg)],
     }
-    distill_settings = {**cfg.model_dump(mode="json"), "top_input_resolved": cfg.top_input}
+    distill_settings = cfg.model_dump(mode="json")
+    if cfg.variant == "paper":
+        distill_settings["top_input_resolved"] = cfg.top_input
     meta = policy_meta(
         recipe,
         data.spec,

@@ -39,7 +39,7 @@ def sampler_with_steps(meta: Mapping[str, Any], steps: int | None) -> dict[str, 
     """The policy file's sampler, with its step count replaced by ``steps`` where given.
 
     A teacher may sample with any number of ODE levels (MPD evaluates at 35, trains recipes at a few); a
-    student takes 1 to ``grid_size`` consistency steps, and the paper's parameter-noise student only one.
+    student takes 1 to 3 consistency steps, and the paper's parameter-noise student only one.
     """
     sampler = dict(meta["sampler"])
     if steps is None:
@@ -47,9 +47,10 @@ def sampler_with_steps(meta: Mapping[str, Any], steps: int | None) -> dict[str, 
     if steps < 1:
         raise UserError(f"sampler steps must be at least 1, got {steps}")
     if meta["kind"] == "student":
-        grid = int(sampler["grid_size"])
-        if steps > grid:
-            raise UserError(f"a student takes at most its grid size ({grid}) consistency steps, got {steps}")
+        # As distill.inference_steps: 1-3 levels of the training grid, and fewer than its size (distinct levels).
+        limit = min(3, int(sampler["grid_size"]) - 1)
+        if steps > limit:
+            raise UserError(f"a student takes 1 to {limit} consistency steps, got {steps}")
         if steps > 1 and sampler.get("noise") == "standard_normal":
             raise UserError(
                 "this student starts from parameter noise N(0, I) (variant paper, standard_normal): "

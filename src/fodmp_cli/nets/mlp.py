@@ -68,22 +68,36 @@ class ResidualMLP(nn.Module):
         nn.init.zeros_(self.head.bias)
         nn.init.normal_(self.head.weight, std=0.02)
         self._film_cache: dict[tuple, list[tuple[torch.Tensor, torch.Tensor]]] = {}
-        self._conditioning_params = [
-            *self.sigma.parameters(),
-            *(p for b in self.blocks for p in (*b.film.parameters(), *b.norm.parameters())),
-        ]
+
+    def _conditioning_key(self) -> tuple:
+        """Identity, storage and version of every weight the folded conditioning depends on, looked up afresh:
+        a replaced Parameter (``load_state_dict(assign=True)``, attribute assignment) or an in-place update
+        (optimizer, EMA, ``load_state_dict``) changes the key. Weights made under inference mode carry no
+        version counter; loading into them clears the cache instead (``_load_from_state_dict``)."""
+        params = [*self.sigma.parameters()]
+        for block in self.blocks:
+            params += [block.film.weight, block.film.bias, block.norm.weight, block.norm.bias]
+        return tuple((id(p), p.data_ptr(), -1 if p.is_inference() else p._version) for p in params)
+
+    def _load_from_state_dict(self, *args: object, **kwargs: object) -> None:
+        self._film_cache.clear()
+        super()._load_from_state_dict(*args, **kwargs)  # type: ignore[arg-type]
 
     def noise_conditioning(self, c_noise: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """Per-block folded LayerNorm ``(weight, bias)`` for noise levels ``c_noise[B]``, cached while planning.
 
         The FiLM layers are half the network's weights but a function of the noise level alone, so planning
         evaluates them once per level (a one-step student always plans at sigma_max, a teacher at its few).
-        Only under inference mode, never in training or EMA/target evaluation under no_grad; parameter
-        versions in the key make any in-place weight change (load_state_dict, EMA) a cache miss.
+        Only under inference mode, never in training or EMA/target evaluation under no_grad; a weight change is a
+        cache miss (see :meth:`_conditioning_key`).
         """
-        # Weights made under inference mode carry no version counter (and cannot change outside it).
-        versions = tuple(-1 if p.is_inference() else p._version for p in self._conditioning_params)
-        key = (versions, c_noise.shape[0], c_noise.dtype, c_noise.device, c_noise.cpu().numpy().tobytes())
+        key = (
+            self._conditioning_key(),
+            c_noise.shape[0],
+            c_noise.dtype,
+            c_noise.device,
+            c_noise.cpu().numpy().tobytes(),
+        )
         cached = self._film_cache.get(key)
         if cached is None:
             if len(self._film_cache) >= 64:  # noise levels of a sampler are few; never grow without bound
