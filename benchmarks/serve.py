@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from fodmp_cli.serve.robot import percentile_summary
+
 REPO = Path(__file__).resolve().parents[1]
 KEY = "bench/policy"
 
@@ -158,19 +160,6 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def stats(values: list[float]) -> dict[str, float | int | None]:
-    if not values:
-        return {"n": 0, "p50": None, "p99": None, "mean": None, "max": None}
-    arr = np.asarray(values)
-    return {
-        "n": len(values),
-        "p50": float(np.percentile(arr, 50)),
-        "p99": float(np.percentile(arr, 99)),
-        "mean": float(arr.mean()),
-        "max": float(arr.max()),
-    }
-
-
 def run_clients(
     endpoint: str, clients: int, mode: str, seconds: float, rate: float = 0.0, inflight: int = 1
 ) -> dict[str, Any]:
@@ -217,9 +206,9 @@ def run_clients(
         "replies": len(latency),
         "errors": sum(r["errors"] for r in results),
         "replies_per_s": len(latency) / elapsed,
-        "latency_ms": stats(latency),
-        "compute_ms": stats(compute),
-        "overhead_ms": stats(overhead),
+        "latency_ms": percentile_summary(latency),
+        "compute_ms": percentile_summary(compute),
+        "overhead_ms": percentile_summary(overhead),
     }
     if mode == "open":
         row.update(rate_per_client=rate, offered_per_s=rate * clients)

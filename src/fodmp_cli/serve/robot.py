@@ -407,12 +407,12 @@ class Robot:
             "mean_score": float(np.mean([e["score"] for e in episodes])) if n else 0.0,
             "episode_steps": [e["steps"] for e in episodes],
             "latency_ms": {
-                "request_to_reply": _percentiles(stats.latency_ms),
-                "server_compute": _percentiles(stats.compute_ms),
-                "plan_age_at_use": _percentiles(stats.age_ms),
-                "tick_lateness": _percentiles(stats.lateness_ms),
+                "request_to_reply": percentile_summary(stats.latency_ms),
+                "server_compute": percentile_summary(stats.compute_ms),
+                "plan_age_at_use": percentile_summary(stats.age_ms),
+                "tick_lateness": percentile_summary(stats.lateness_ms),
             },
-            "plan_index_at_use": _percentiles([float(i) for i in stats.index_at_use]),
+            "plan_index_at_use": percentile_summary([float(i) for i in stats.index_at_use]),
             "ticks": {"total": stats.ticks, "missed": stats.missed_ticks, "held": stats.held_ticks},
             "plans": {
                 "requested": stats.requests,
@@ -456,7 +456,8 @@ def _quick_gil_handoff(enter: bool) -> None:
                 sys.setswitchinterval(_GIL_USERS[1])
 
 
-def _percentiles(values: list[float]) -> dict[str, float | int | None]:
+def percentile_summary(values: list[float]) -> dict[str, float | int | None]:
+    """Count, p50, p99, mean and max of ``values`` (all None when there are none)."""
     if not values:
         return {"n": 0, "p50": None, "p99": None, "mean": None, "max": None}
     arr = np.asarray(values, dtype=np.float64)
