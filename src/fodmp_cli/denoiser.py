@@ -34,12 +34,8 @@ class TrajectoryDenoiser(nn.Module):
     ) -> torch.Tensor:
         """``E``: decoder parameters estimated from the noisy trajectory ``x[B, T, D]`` at noise ``sigma``
         (``[B]``, or one float for the whole batch)."""
-        if isinstance(sigma, float):
-            _, _, c_in, c_noise = self.precond.scalar_coefficients(sigma)
-            noise_level = torch.full((x.shape[0],), c_noise, dtype=x.dtype, device=x.device)
-            return self.net(x * c_in, obs, self.state_features(y0, dy0), noise_level)
-        _, _, c_in, c_noise = self.precond.coefficients(sigma)
-        return self.net(x * c_in.view(-1, 1, 1), obs, self.state_features(y0, dy0), c_noise)
+        _, _, c_in, c_noise = self.precond.broadcast_coefficients(sigma, x)
+        return self.net(x * c_in, obs, self.state_features(y0, dy0), c_noise)
 
     def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.decoder.decode(params, y0, dy0)
@@ -49,11 +45,10 @@ class TrajectoryDenoiser(nn.Module):
     ) -> torch.Tensor:
         """The denoised trajectory ``D(x, sigma)`` ``[B, T, D]``."""
         pos, _ = self.decode(self.param_net(x, obs, y0, dy0, sigma), y0, dy0)
-        if isinstance(sigma, float):
-            c_skip, c_out, _, _ = self.precond.scalar_coefficients(sigma)
-            return pos if self.precond.kind == "mpd" else c_skip * x + c_out * pos
-        c_skip, c_out, _, _ = self.precond.coefficients(sigma)
-        return c_skip.view(-1, 1, 1) * x + c_out.view(-1, 1, 1) * pos
+        if self.precond.kind == "mpd":
+            return pos  # c_skip 0, c_out 1
+        c_skip, c_out, _, _ = self.precond.broadcast_coefficients(sigma, x)
+        return c_skip * x + c_out * pos
 
     @torch.no_grad()
     def sample(

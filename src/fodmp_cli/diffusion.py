@@ -64,6 +64,16 @@ class Preconditioning:
             return 0.0, 1.0, c_in, c_noise
         return sd2 / (sigma**2 + sd2), sigma * self.sigma_data / math.sqrt(sigma**2 + sd2), c_in, c_noise
 
+    def broadcast_coefficients(self, sigma: Level, like: torch.Tensor) -> tuple[Level, Level, Level, torch.Tensor]:
+        """``c_skip, c_out, c_in`` ready to multiply ``like[B, ...]`` (floats for one shared level, ``[B, 1, ..]``
+        views per sample) and ``c_noise`` as the ``[B]`` tensor a network takes."""
+        if isinstance(sigma, float):
+            c_skip, c_out, c_in, c_noise = self.scalar_coefficients(sigma)
+            return c_skip, c_out, c_in, torch.full((like.shape[0],), c_noise, dtype=like.dtype, device=like.device)
+        c_skip, c_out, c_in, c_noise = self.coefficients(sigma)
+        view = (-1,) + (1,) * (like.ndim - 1)
+        return c_skip.view(view), c_out.view(view), c_in.view(view), c_noise
+
     def loss_weight(self, sigma: torch.Tensor) -> torch.Tensor:
         """MPD trains with unweighted MSE; EDM weights by 1 / c_out^2 so every level has unit target scale."""
         if self.kind == "mpd":

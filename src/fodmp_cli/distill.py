@@ -100,14 +100,8 @@ class ConsistencyStudent(nn.Module):
     ) -> torch.Tensor:
         """Parameters of the teacher-form denoiser ``D(x, sigma)`` computed with network ``net``; ``sigma`` is
         ``[B]`` or one float for the whole batch."""
-        if isinstance(sigma, float):
-            c_skip, c_out, c_in, c_noise = self.precond.scalar_coefficients(sigma)
-            noise_level = torch.full((x.shape[0],), c_noise, dtype=x.dtype, device=x.device)
-            params = net(x * c_in, obs, self._state(y0, dy0), noise_level)
-        else:
-            c_skip, c_out, c_in, c_noise = self.precond.coefficients(sigma)
-            params = net(x * c_in.view(-1, 1, 1), obs, self._state(y0, dy0), c_noise)
-            c_skip, c_out = c_skip.view(-1, 1, 1), c_out.view(-1, 1, 1)
+        c_skip, c_out, c_in, c_noise = self.precond.broadcast_coefficients(sigma, x)
+        params = net(x * c_in, obs, self._state(y0, dy0), c_noise)
         if self.precond.kind == "mpd":
             return params  # c_skip = 0: the denoised trajectory is decode(params) itself
         pos, _ = self.decode(params, y0, dy0)
