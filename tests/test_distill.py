@@ -10,7 +10,13 @@ import torch
 from fodmp_cli.data.windows import Windows
 from fodmp_cli.denoiser import build_denoiser
 from fodmp_cli.diffusion import geometric_sigmas, sample_ode
-from fodmp_cli.distill import ConsistencyDistillationTask, build_student, pseudo_huber
+from fodmp_cli.distill import (
+    ConsistencyDistillationTask,
+    build_student,
+    decoder_noise_basis,
+    projected_parameter_noise,
+    pseudo_huber,
+)
 from fodmp_cli.recipe import DistillSection
 from fodmp_cli.train import TrainSettings, train
 
@@ -112,7 +118,23 @@ def test_pseudo_huber_is_quadratic_near_zero_and_linear_far_away() -> None:
     assert abs(float(pseudo_huber(big)) - 20.0) < 1e-2
 
 
-@pytest.mark.parametrize("top_input", ["teacher_estimate", "inference_noise"])
+@pytest.mark.parametrize("decoder", ["prodmp", "bspline", "chunk"])
+def test_noise_basis_is_an_orthonormal_basis_of_the_decoders_range(decoder: str) -> None:
+    meta = model_meta("paper", decoder=decoder)
+    meta["dof"] = 2
+    dec = build_denoiser(meta).decoder
+    q = decoder_noise_basis(dec).double()
+    rank = min(STEPS * 2, dec.num_params)  # B-spline: more control points than positions
+    assert q.shape == (STEPS * 2, rank)
+    torch.testing.assert_close(q.T @ q, torch.eye(rank, dtype=torch.float64), atol=1e-6, rtol=0)
+    # Every position the decoder can produce (from zero initial state) lies in span(Q): projecting leaves it alone.
+    params = torch.randn(7, dec.num_params)
+    zeros = torch.zeros(7, 2)
+    pos = dec.decode(params, zeros, zeros)[0].reshape(7, -1).double()
+    torch.testing.assert_close((pos @ q) @ q.T, pos, atol=1e-4 * float(pos.abs().max()), rtol=0)
+
+
+@pytest.mark.parametrize("top_input", ["teacher_estimate", "inference_noise", "noise_projection"])
 def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_level(top_input: str) -> None:
     torch.manual_seed(0)
     meta = model_meta("paper")
@@ -139,16 +161,26 @@ def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_
     estimate_std = float(inp[~top].std())
     if top_input == "teacher_estimate":
         assert float(inp[top].std()) < 3 * estimate_std
-    else:  # ... while N(0, I) parameter noise at the top level has unit spread.
-        assert abs(float(inp[top].std()) - 1.0) < 0.15 and estimate_std < 0.7
+        return
+    # ... while N(0, I) parameter noise at the top level has unit spread.
+    assert abs(float(inp[top].std()) - 1.0) < 0.15 and estimate_std < 0.7
+    # noise_projection: it is the very noise tau_T was made with, in the decoder-range basis (the loss draws the
+    # levels, then the noise, from its generator).
+    replay = torch.Generator().manual_seed(2)
+    torch.randint(0, cfg.grid_size - cfg.skip, (256,), generator=replay)
+    noise = torch.randn(batch["traj"].shape, generator=replay).reshape(256, -1)
+    projected = projected_parameter_noise(noise, decoder_noise_basis(teacher.decoder), inp.shape[1], replay)
+    matches = torch.isclose(inp[top], projected[top], atol=1e-5).all()
+    assert bool(matches) == (top_input == "noise_projection")
 
 
 def test_top_level_input_follows_the_inference_noise_unless_set() -> None:
     assert DistillSection().top_input == "inference_noise"
     assert DistillSection(paper_inference_noise="teacher_estimate").top_input == "teacher_estimate"
     assert DistillSection(paper_top_input="teacher_estimate").top_input == "teacher_estimate"  # Algorithm 1 literally
-    with pytest.raises(ValueError, match="paper_top_input: inference_noise"):
-        DistillSection(paper_top_input="inference_noise", paper_inference_noise="teacher_estimate")
+    for top in ("inference_noise", "noise_projection"):
+        with pytest.raises(ValueError, match=f"paper_top_input: {top}"):
+            DistillSection(paper_top_input=top, paper_inference_noise="teacher_estimate")
 
 
 def bimodal_windows(n: int, generator: torch.Generator) -> Windows:
@@ -202,7 +234,13 @@ def end_statistics(end: torch.Tensor) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize(
-    ("variant", "top_input"), [("trajectory", None), ("paper", "teacher_estimate"), ("paper", "inference_noise")]
+    ("variant", "top_input"),
+    [
+        ("trajectory", None),
+        ("paper", "teacher_estimate"),
+        ("paper", "inference_noise"),
+        ("paper", "noise_projection"),
+    ],
 )
 def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: str, top_input: str | None) -> None:
     gen = torch.Generator().manual_seed(0)
@@ -229,6 +267,7 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: 
         **({"paper_top_input": top_input} if top_input else {}),
     )
     meta = model_meta(variant)
+    meta["student"]["top_noise_projection"] = top_input == "noise_projection"
     student = build_student(meta)
     student.net.load_state_dict(teacher.net.state_dict())
     # variant paper starts from the paper's theta_T ~ N(0, I); variant trajectory from N(0, sigma_max^2 I) trajectories
@@ -254,3 +293,25 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: 
         return
     # One network call now reproduces the teacher's 10-step distribution: both modes, as sharp.
     assert 0.3 < frac1 < 0.7 and err1 < 0.25 and abs(err1 - err) < 0.1, (frac1, err1, err)
+
+
+def test_noise_projection_student_round_trips_through_its_weights_alone() -> None:
+    """The basis is rebuilt from the decoder, not stored: policy files keep the same tensors as before."""
+    torch.manual_seed(0)
+    meta = model_meta("paper")
+    meta["student"]["top_noise_projection"] = True
+    first, second = build_student(meta).eval(), build_student(meta).eval()
+    assert first.top_noise_basis is not None
+    assert not any("noise_basis" in key for key in first.state_dict())
+    second.load_state_dict(first.state_dict(), strict=True)
+    obs, zeros = torch.randn(6, 1, 1), torch.zeros(6, 1)
+    sampler = {"steps": 1, "grid_size": 10, "noise": "standard_normal"}
+    plans = [m.plan_params(obs, zeros, zeros, sampler, torch.Generator().manual_seed(3)) for m in (first, second)]
+    torch.testing.assert_close(plans[0], plans[1])
+    # At sigma_max the network reads the parameter noise as trajectory noise, not as parameters to decode.
+    theta = torch.randn(6, first.decoder.num_params)
+    read = first._paper_input_trajectory(theta, zeros, zeros, first.sigma_max)
+    basis = first.top_noise_basis
+    torch.testing.assert_close(read.reshape(6, -1), first.sigma_max * theta[:, : basis.shape[1]] @ basis.T)
+    below = first._paper_input_trajectory(theta, zeros, zeros, 1.0)
+    torch.testing.assert_close(below, first.decode(theta, zeros, zeros)[0])

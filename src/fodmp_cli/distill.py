@@ -8,7 +8,9 @@ Two variants, both trained against a frozen teacher taking one ODE step over ``s
   the distribution it was trained on; ``distill.paper_inference_noise: teacher_estimate`` feeds it what it saw
   in training instead (the teacher's estimate of trajectory noise; one more network call). By default
   (``distill.paper_top_input: auto``) the top grid level trains on what inference feeds: ``theta_T ~ N(0, I)``
-  for the paper's one-call inference; ``paper_top_input: teacher_estimate`` is Algorithm 1 to the letter.
+  for the paper's one-call inference; ``paper_top_input: teacher_estimate`` is Algorithm 1 to the letter;
+  ``paper_top_input: noise_projection`` makes that ``N(0, I)`` the coordinates of ``tau_T``'s own noise in the
+  decoder's range, so the student can learn the teacher's noise-to-plan map instead of its mean plan.
 * ``trajectory`` -- self-consistent: the student reads the noisy trajectory ``tau_{n+k}`` itself and outputs
   parameters, with the boundary term applied to the least-squares fit of its input, so inference starts from
   trajectory noise ``N(0, sigma_max^2 I)`` exactly as in training.
@@ -57,6 +59,7 @@ class ConsistencyStudent(nn.Module):
         sigma_max: float,
         sigma_data: float,
         teacher_net: nn.Module | None = None,
+        top_noise_projection: bool = False,
     ) -> None:
         super().__init__()
         self.net = net
@@ -72,6 +75,13 @@ class ConsistencyStudent(nn.Module):
         self.teacher_net = teacher_net
         if teacher_net is not None:
             teacher_net.requires_grad_(False)
+        # paper_top_input noise_projection: at sigma_max the student's network reads parameter noise as the
+        # trajectory noise it stands for, sigma_max Q theta[:r] (see decoder_noise_basis). Rebuilt from the
+        # decoder, never stored: inference draws theta ~ N(0, I), so any orthonormal basis serves it alike.
+        self.top_noise_basis: torch.Tensor | None
+        self.register_buffer(
+            "top_noise_basis", decoder_noise_basis(decoder) if top_noise_projection else None, persistent=False
+        )
 
     # -- pieces ---------------------------------------------------------------------------------------
     def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -115,13 +125,28 @@ class ConsistencyStudent(nn.Module):
         if self.variant == "trajectory":
             x, base = inp, self.decoder.fit(inp, y0, dy0)
         else:
-            x, base = self.decode(inp, y0, dy0)[0], inp
+            x, base = self._paper_input_trajectory(inp, y0, dy0, sigma), inp
         est = self._denoised_params(self.net, x, obs, y0, dy0, sigma)
         if isinstance(sigma, float):
             c_skip, c_out = self.scalar_consistency_coefficients(sigma)
             return c_skip * base + c_out * est
         c_skip, c_out = self.consistency_coefficients(sigma)
         return c_skip.view(-1, 1) * base + c_out.view(-1, 1) * est
+
+    def _paper_input_trajectory(
+        self, inp: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: Level
+    ) -> torch.Tensor:
+        """The trajectory the network reads for parameters ``inp``: their decoding, except top-level parameter
+        noise under noise_projection, which is read as the trajectory noise it stands for."""
+        basis = self.top_noise_basis
+        if basis is None:
+            return self.decode(inp, y0, dy0)[0]
+        noise = (inp[:, : basis.shape[1]] @ basis.T * self.sigma_max).view(-1, self.shapes.pred_steps, self.shapes.dof)
+        top_level = self.sigma_max * (1 - 1e-6)  # the grid's top level, rounded to float32 or not
+        if isinstance(sigma, float):
+            return noise if sigma >= top_level else self.decode(inp, y0, dy0)[0]
+        top = (sigma >= top_level).view(-1, 1, 1)
+        return torch.where(top, noise, self.decode(inp, y0, dy0)[0])
 
     def teacher_params(
         self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, sigma: Level
@@ -185,6 +210,7 @@ def student_model_meta(teacher_model: dict[str, Any], cfg: DistillSection, sigma
             "sigma_max": cfg.sigma_max,
             "sigma_data": sigma_data,
             "carries_teacher": cfg.variant == "paper" and cfg.paper_inference_noise == "teacher_estimate",
+            "top_noise_projection": cfg.variant == "paper" and cfg.top_input == "noise_projection",
         },
     }
 
@@ -203,7 +229,37 @@ def build_student(model_meta: dict[str, Any]) -> ConsistencyStudent:
         sigma_max=float(s["sigma_max"]),
         sigma_data=float(s["sigma_data"]),
         teacher_net=copy.deepcopy(teacher_like.net) if s.get("carries_teacher") else None,
+        top_noise_projection=bool(s.get("top_noise_projection", False)),
     )
+
+
+def decoder_noise_basis(decoder: Decoder) -> torch.Tensor:
+    """``Q[T*D, r]``: an orthonormal basis of the positions a (linear) decoder can produce from its parameters.
+
+    ``r`` is the rank of the parameters-to-positions map, at most ``P``. ``Q^T z`` of trajectory noise
+    ``z ~ N(0, I)`` is exactly ``N(0, I_r)``, the part of ``z`` in the decoder's range (see
+    :func:`projected_parameter_noise`).
+    """
+    params = decoder.num_params
+    exact = copy.deepcopy(decoder).to(torch.float64)  # the bases are ill-conditioned; span them in float64
+    zeros = torch.zeros(params, decoder.dof, dtype=torch.float64)
+    columns = exact.decode(torch.eye(params, dtype=torch.float64), zeros, zeros)[0].reshape(params, -1).T
+    u, singular, _ = torch.linalg.svd(columns, full_matrices=False)
+    rank = int((singular > singular[0] * 1e-10).sum())
+    return u[:, :rank].float()
+
+
+def projected_parameter_noise(
+    noise: torch.Tensor, basis: torch.Tensor, num_params: int, generator: torch.Generator
+) -> torch.Tensor:
+    """``theta[B, P] ~ N(0, I_P)`` whose first ``r`` coordinates are trajectory noise ``noise[B, T, D]`` in the
+    decoder-range ``basis``; parameters beyond the rank (directions that move no position) get fresh noise."""
+    flat = noise.reshape(noise.shape[0], -1)
+    theta = flat @ basis.to(flat)
+    extra = num_params - basis.shape[1]
+    if extra:
+        theta = torch.cat([theta, torch.randn(flat.shape[0], extra, generator=generator).to(flat)], dim=1)
+    return theta
 
 
 def pseudo_huber(diff: torch.Tensor) -> torch.Tensor:
@@ -222,6 +278,7 @@ class ConsistencyDistillationTask:
         self.teacher = teacher.eval().requires_grad_(False)
         self.cfg = cfg
         self.grid = torch.flip(karras_sigmas(cfg.sigma_max, cfg.sigma_min, cfg.grid_size, cfg.rho), [0])  # ascending
+        self.noise_basis = decoder_noise_basis(teacher.decoder) if cfg.top_input == "noise_projection" else None
 
     def sample_batch(
         self, generator: torch.Generator, batch_size: int, device: torch.device
@@ -256,11 +313,18 @@ class ConsistencyDistillationTask:
             else:
                 student_in = self._teacher_params(student, tau_nk, batch, t_nk)
                 target_in = self._teacher_params(student, tau_hat_n, batch, t_n)
-                if cfg.top_input == "inference_noise":
-                    # At the top level the student reads what one-step inference will feed it, theta_T ~ N(0, I),
-                    # and is held to the same target: it learns the teacher's endpoint given the observation.
+                if cfg.top_input in ("inference_noise", "noise_projection"):
+                    # At the top level the student reads what one-step inference feeds it, theta_T ~ N(0, I).
+                    # inference_noise draws it independently of tau_T, so the student can only learn the
+                    # teacher's mean endpoint for the observation. noise_projection takes the coordinates of
+                    # tau_T's own noise in an orthonormal basis of the decoder's range: still exactly N(0, I),
+                    # but it is the part of the noise that decides where the teacher's ODE ends, so the student
+                    # learns the teacher's noise-to-plan map and keeps its modes.
                     top = (n + k == cfg.grid_size - 1).view(-1, 1)
-                    theta_t = torch.randn(student_in.shape, generator=generator).to(student_in)
+                    if self.noise_basis is not None:
+                        theta_t = projected_parameter_noise(noise, self.noise_basis, student_in.shape[1], generator)
+                    else:
+                        theta_t = torch.randn(student_in.shape, generator=generator).to(student_in)
                     student_in = torch.where(top, theta_t, student_in)
             target = target_net(target_in, obs, y0, dy0, t_n)
         pred = model(student_in, obs, y0, dy0, t_nk)

@@ -154,14 +154,15 @@ class DistillSection(Section):
         description="variant paper only: theta_T ~ N(0, I) as the paper's inference loop says, or the teacher's "
         "parameter estimate of trajectory noise N(0, sigma_max^2) (what the student saw in training; one more call)",
     )
-    paper_top_input: Literal["auto", "teacher_estimate", "inference_noise"] = Field(
+    paper_top_input: Literal["auto", "teacher_estimate", "inference_noise", "noise_projection"] = Field(
         "auto",
         description="variant paper only: what the student reads at the top grid level in training. auto (default): "
         "what its inference will feed it, theta_T ~ N(0, I) with paper_inference_noise standard_normal, the "
-        "teacher's estimate otherwise; teacher_estimate: E(tau_T), Algorithm 1 as written; inference_noise: N(0, I). "
-        "Trained on N(0, I), the one-step student returns the teacher's typical plan for an observation: right "
-        "when the teacher is (near) unimodal per observation, as on every task measured; for a teacher with several "
-        "modes per observation use paper_inference_noise teacher_estimate or variant trajectory (README)",
+        "teacher's estimate otherwise; teacher_estimate: E(tau_T), Algorithm 1 as written; inference_noise: N(0, I) "
+        "drawn independently of tau_T; noise_projection: N(0, I) that is tau_T's own noise in an orthonormal basis of "
+        "the decoder's range, read by the network as that trajectory noise. Trained on independent N(0, I), the "
+        "one-step student returns the teacher's mean plan for an observation, averaging modes the teacher keeps "
+        "apart; noise_projection keeps them (synthetic test) at the same one call (README)",
     )
     inference_steps: int = Field(1, ge=1, le=3)
 
@@ -169,9 +170,11 @@ class DistillSection(Section):
     def _grid(self) -> DistillSection:
         if self.sigma_min >= self.sigma_max:
             raise ValueError(f"sigma_min ({self.sigma_min}) must be below sigma_max ({self.sigma_max})")
-        if self.paper_top_input == "inference_noise" and self.paper_inference_noise != "standard_normal":
+        if self.paper_top_input in ("inference_noise", "noise_projection") and (
+            self.paper_inference_noise != "standard_normal"
+        ):
             raise ValueError(
-                "paper_top_input: inference_noise trains the top level on N(0, I) parameter noise; it needs "
+                f"paper_top_input: {self.paper_top_input} trains the top level on N(0, I) parameter noise; it needs "
                 "paper_inference_noise: standard_normal"
             )
         if self.skip >= self.grid_size:
