@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import pytest
@@ -9,7 +10,7 @@ import torch
 
 from fodmp_cli.data.windows import Windows
 from fodmp_cli.denoiser import build_denoiser
-from fodmp_cli.diffusion import geometric_sigmas, sample_ode
+from fodmp_cli.diffusion import geometric_sigmas, ode_step, sample_ode
 from fodmp_cli.distill import (
     ConsistencyDistillationTask,
     build_student,
@@ -315,3 +316,32 @@ def test_noise_projection_student_round_trips_through_its_weights_alone() -> Non
     torch.testing.assert_close(read.reshape(6, -1), first.sigma_max * theta[:, : basis.shape[1]] @ basis.T)
     below = first._paper_input_trajectory(theta, zeros, zeros, 1.0)
     torch.testing.assert_close(below, first.decode(theta, zeros, zeros)[0])
+
+
+def test_teacher_substeps_follow_the_ode_across_the_skip_interval() -> None:
+    torch.manual_seed(0)
+    teacher = build_denoiser(model_meta("paper")).eval()
+    windows = bimodal_windows(16, torch.Generator().manual_seed(0))
+    batch = ConsistencyDistillationTask(windows, None, teacher, DistillSection()).sample_batch(
+        torch.Generator().manual_seed(1), 16, torch.device("cpu")
+    )
+    x = torch.randn(batch["traj"].shape) * 3.0
+    t_from, t_to = torch.full((16,), 3.0), torch.full((16,), 0.3)
+
+    def denoise(xt, s):
+        return teacher(xt, batch["obs"], batch["y0"], batch["dy0"], s)
+
+    def ode(substeps: int) -> torch.Tensor:
+        task = ConsistencyDistillationTask(windows, None, teacher, DistillSection(teacher_substeps=substeps))
+        with torch.no_grad():
+            return task._teacher_ode(batch, x, t_from, t_to)
+
+    with torch.no_grad():
+        one = ode_step(denoise, x, t_from, t_to, "heun")  # Algorithm 1's single step
+        levels = [3.0, 3.0 * 0.1 ** (1 / 3), 3.0 * 0.1 ** (2 / 3), 0.3]
+        three = x
+        for a, b in itertools.pairwise(levels):
+            three = ode_step(denoise, three, torch.full((16,), a), torch.full((16,), b), "heun")
+    torch.testing.assert_close(ode(1), one)
+    torch.testing.assert_close(ode(3), three)
+    assert float((ode(3) - one).abs().max()) > 1e-4  # the sub-steps are a different (finer) solve

@@ -294,6 +294,18 @@ class ConsistencyDistillationTask:
     ) -> torch.Tensor:
         return student._denoised_params(self.teacher.net, x, batch["obs"], batch["y0"], batch["dy0"], sigma)
 
+    def _teacher_ode(
+        self, batch: dict[str, torch.Tensor], x: torch.Tensor, t_from: torch.Tensor, t_to: torch.Tensor
+    ) -> torch.Tensor:
+        """The frozen teacher's ODE from ``t_from`` to ``t_to``: one step (Algorithm 1), or ``teacher_substeps``
+        steps evenly spaced in log sigma."""
+        denoise, substeps = self._teacher_denoise(batch), self.cfg.teacher_substeps
+        ratio = t_to / t_from
+        for j in range(substeps):
+            start, end = t_from * ratio ** (j / substeps), t_from * ratio ** ((j + 1) / substeps)
+            x = ode_step(denoise, x, start, t_to if j == substeps - 1 else end, self.cfg.teacher_solver)
+        return x
+
     def _consistency_loss(
         self, model: nn.Module, target_net: nn.Module, batch: dict[str, torch.Tensor], generator: torch.Generator
     ) -> torch.Tensor:
@@ -307,7 +319,7 @@ class ConsistencyDistillationTask:
         tau_nk = traj + t_nk.view(-1, 1, 1) * noise
         student = model.module if hasattr(model, "module") else model
         with torch.no_grad():
-            tau_hat_n = ode_step(self._teacher_denoise(batch), tau_nk, t_nk, t_n, cfg.teacher_solver)
+            tau_hat_n = self._teacher_ode(batch, tau_nk, t_nk, t_n)
             if cfg.variant == "trajectory":
                 student_in, target_in = tau_nk, tau_hat_n
             else:

@@ -137,6 +137,12 @@ class DistillSection(Section):
     sigma_max: float = Field(5.0, gt=0)
     rho: float = Field(7.0, gt=0)
     teacher_solver: Literal["euler", "heun"] = "heun"
+    teacher_substeps: int = Field(
+        1,
+        ge=1,
+        description="solver steps the teacher takes across the skip interval (1: Algorithm 1's single step); more "
+        "make each target more accurate, so a larger skip or a coarser grid bootstraps over fewer, surer links",
+    )
     distance: Literal["l2", "pseudo_huber"] = "pseudo_huber"
     distance_space: Literal["trajectory", "params"] = Field(
         "trajectory", description="compare student and target after decoding (trajectory) or as raw parameters"
