@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from fodmp_cli.diffusion import geometric_sigmas, sample_ode
+from fodmp_cli.diffusion import geometric_sigmas
 from fodmp_cli.distill import decoder_noise_basis, projected_parameter_noise
 from fodmp_cli.evaluate import resolve_policy_path
 from fodmp_cli.policy import Policy
@@ -52,10 +52,7 @@ def teacher_plan(teacher: Policy, w: Windows, noise: torch.Tensor, steps: int) -
     model, s = teacher.model, teacher.sampler
     sigmas = geometric_sigmas(float(s["sigma_max"]), float(s["sigma_min"]), steps).float()
     with torch.inference_mode():
-        x = sample_ode(
-            lambda xt, t: model(xt, w.obs, w.y0, w.dy0, t), noise * float(sigmas[0]), sigmas[:-1], s["solver"], True
-        )
-        params = model.param_net(x, w.obs, w.y0, w.dy0, float(sigmas[-2]))
+        params = model.sample(w.obs, w.y0, w.dy0, sigmas, s["solver"], noise=noise)
         return model.decode(params, w.y0, w.dy0)[0]
 
 

@@ -17,6 +17,7 @@ from fodmp_cli.distill import (
     decoder_noise_basis,
     projected_parameter_noise,
     pseudo_huber,
+    student_model_meta,
 )
 from fodmp_cli.recipe import DistillSection
 from fodmp_cli.train import TrainSettings, train
@@ -139,6 +140,7 @@ def test_noise_basis_is_an_orthonormal_basis_of_the_decoders_range(decoder: str)
 def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_level(top_input: str) -> None:
     torch.manual_seed(0)
     meta = model_meta("paper")
+    meta["student"]["top_noise_projection"] = top_input == "noise_projection"
     teacher, student = build_denoiser(meta).eval(), build_student(meta)
     cfg = DistillSection(variant="paper", grid_size=4, paper_top_input=top_input)
     windows = bimodal_windows(64, torch.Generator().manual_seed(0))
@@ -170,7 +172,7 @@ def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_
     replay = torch.Generator().manual_seed(2)
     torch.randint(0, cfg.grid_size - cfg.skip, (256,), generator=replay)
     noise = torch.randn(batch["traj"].shape, generator=replay).reshape(256, -1)
-    projected = projected_parameter_noise(noise, decoder_noise_basis(teacher.decoder), inp.shape[1], replay)
+    projected = projected_parameter_noise(noise, decoder_noise_basis(student.decoder), inp.shape[1], replay)
     matches = torch.isclose(inp[top], projected[top], atol=1e-5).all()
     assert bool(matches) == (top_input == "noise_projection")
 
@@ -296,26 +298,44 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: 
     assert 0.3 < frac1 < 0.7 and err1 < 0.25 and abs(err1 - err) < 0.1, (frac1, err1, err)
 
 
-def test_noise_projection_student_round_trips_through_its_weights_alone() -> None:
-    """The basis is rebuilt from the decoder, not stored: policy files keep the same tensors as before."""
+def test_noise_projection_student_stores_its_basis_and_round_trips() -> None:
+    """Q is not unique (repeated singular values), so the basis the student trained with travels in its file."""
     torch.manual_seed(0)
-    meta = model_meta("paper")
-    meta["student"]["top_noise_projection"] = True
+    cfg = DistillSection(paper_top_input="noise_projection")
+    meta = student_model_meta(model_meta("paper"), cfg, 0.5)
+    assert meta["student"]["top_noise_projection"] is True
     first, second = build_student(meta).eval(), build_student(meta).eval()
-    assert first.top_noise_basis is not None
-    assert not any("noise_basis" in key for key in first.state_dict())
+    assert first.top_noise_basis is not None and "top_noise_basis" in first.state_dict()
+    second.top_noise_basis.mul_(-1)  # another valid basis: loading must restore the stored one
     second.load_state_dict(first.state_dict(), strict=True)
     obs, zeros = torch.randn(6, 1, 1), torch.zeros(6, 1)
     sampler = {"steps": 1, "grid_size": 10, "noise": "standard_normal"}
     plans = [m.plan_params(obs, zeros, zeros, sampler, torch.Generator().manual_seed(3)) for m in (first, second)]
     torch.testing.assert_close(plans[0], plans[1])
-    # At sigma_max the network reads the parameter noise as trajectory noise, not as parameters to decode.
-    theta = torch.randn(6, first.decoder.num_params)
-    read = first._paper_input_trajectory(theta, zeros, zeros, first.sigma_max)
-    basis = first.top_noise_basis
-    torch.testing.assert_close(read.reshape(6, -1), first.sigma_max * theta[:, : basis.shape[1]] @ basis.T)
-    below = first._paper_input_trajectory(theta, zeros, zeros, 1.0)
-    torch.testing.assert_close(below, first.decode(theta, zeros, zeros)[0])
+    # Students of the other readings carry no basis and keep the tensors they always had.
+    plain = build_student(student_model_meta(model_meta("paper"), DistillSection(), 0.5))
+    assert plain.top_noise_basis is None and "top_noise_basis" not in plain.state_dict()
+
+
+@pytest.mark.parametrize("decoder", ["prodmp", "bspline", "chunk"])
+def test_top_level_parameter_noise_is_read_as_the_in_range_trajectory_noise(decoder: str) -> None:
+    meta = model_meta("paper", decoder=decoder)
+    meta["dof"], meta["student"]["top_noise_projection"] = 2, True
+    student = build_student(meta).eval()
+    z = torch.randn(5, STEPS, 2)
+    zeros = torch.zeros(5, 2)
+    theta = projected_parameter_noise(z, student.top_noise_basis, student.decoder.num_params, torch.Generator())
+    read = student._paper_input_trajectory(theta, zeros, zeros, student.sigma_max)
+    # Q Q^T z is z's least-squares projection on what the decoder can produce: decode(fit(z)) from rest.
+    in_range = student.decode(student.decoder.fit(z, zeros, zeros), zeros, zeros)[0]
+    torch.testing.assert_close(read, student.sigma_max * in_range, atol=1e-4, rtol=1e-4)
+    below = student._paper_input_trajectory(theta, zeros, zeros, 1.0)
+    torch.testing.assert_close(below, student.decode(theta, zeros, zeros)[0])
+    levels = torch.tensor([student.sigma_max, 1.0, student.sigma_max, 0.05, 2.0])
+    mixed = student._paper_input_trajectory(theta, zeros, zeros, levels)
+    top = levels == student.sigma_max
+    torch.testing.assert_close(mixed[top], read[top])
+    torch.testing.assert_close(mixed[~top], below[~top])
 
 
 def test_teacher_substeps_follow_the_ode_across_the_skip_interval() -> None:

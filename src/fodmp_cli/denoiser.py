@@ -59,11 +59,15 @@ class TrajectoryDenoiser(nn.Module):
         sigmas: torch.Tensor,
         solver: str,
         generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Multi-step sampling; returns decoder parameters ``[B, P]`` of the final trajectory."""
+        """Multi-step sampling; returns decoder parameters ``[B, P]`` of the final trajectory.
+
+        ``noise``: the unit trajectory noise ``[B, T, D]`` to start from (drawn from ``generator`` when omitted)."""
         batch = obs.shape[0]
         shape = (batch, self.shapes.pred_steps, self.shapes.dof)
-        noise = torch.randn(shape, generator=generator, device=generator.device if generator else "cpu")
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device=generator.device if generator else "cpu")
         x = noise.to(obs.device, obs.dtype) * float(sigmas[0])
         # All steps but the last follow the ODE; the last one (to sigma 0) is the denoiser itself, whose
         # parameters are the plan. With c_skip = 0 those are E's output exactly; otherwise the skip term

@@ -76,12 +76,11 @@ class ConsistencyStudent(nn.Module):
         if teacher_net is not None:
             teacher_net.requires_grad_(False)
         # paper_top_input noise_projection: at sigma_max the student's network reads parameter noise as the
-        # trajectory noise it stands for, sigma_max Q theta[:r] (see decoder_noise_basis). Rebuilt from the
-        # decoder, never stored: inference draws theta ~ N(0, I), so any orthonormal basis serves it alike.
+        # trajectory noise it stands for, sigma_max Q theta[:r] (see decoder_noise_basis). Stored with the weights:
+        # Q is not unique (repeated singular values), and the network learned its c_skip term for this one; a file
+        # that has it is also refused, not misread, by a reader that does not know the option.
         self.top_noise_basis: torch.Tensor | None
-        self.register_buffer(
-            "top_noise_basis", decoder_noise_basis(decoder) if top_noise_projection else None, persistent=False
-        )
+        self.register_buffer("top_noise_basis", decoder_noise_basis(decoder) if top_noise_projection else None)
 
     # -- pieces ---------------------------------------------------------------------------------------
     def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -253,7 +252,8 @@ def projected_parameter_noise(
     noise: torch.Tensor, basis: torch.Tensor, num_params: int, generator: torch.Generator
 ) -> torch.Tensor:
     """``theta[B, P] ~ N(0, I_P)`` whose first ``r`` coordinates are trajectory noise ``noise[B, T, D]`` in the
-    decoder-range ``basis``; parameters beyond the rank (directions that move no position) get fresh noise."""
+    decoder-range ``basis``; coordinates beyond the rank (more parameters than positions, e.g. B-spline) get fresh
+    noise, which the student's network does not read."""
     flat = noise.reshape(noise.shape[0], -1)
     theta = flat @ basis.to(flat)
     extra = num_params - basis.shape[1]
@@ -278,12 +278,13 @@ class ConsistencyDistillationTask:
         self.teacher = teacher.eval().requires_grad_(False)
         self.cfg = cfg
         self.grid = torch.flip(karras_sigmas(cfg.sigma_max, cfg.sigma_min, cfg.grid_size, cfg.rho), [0])  # ascending
-        self.noise_basis = decoder_noise_basis(teacher.decoder) if cfg.top_input == "noise_projection" else None
 
     def sample_batch(
         self, generator: torch.Generator, batch_size: int, device: torch.device
     ) -> dict[str, torch.Tensor]:
         index = torch.randint(len(self.train_windows), (batch_size,), generator=generator)
+        if next(self.teacher.parameters()).device != device:
+            self.teacher.to(device)  # the frozen teacher runs where the student trains
         return {k: v.to(device) for k, v in self.train_windows.select(index).items()}
 
     def _teacher_denoise(self, batch: dict[str, torch.Tensor]) -> Any:
@@ -333,8 +334,11 @@ class ConsistencyDistillationTask:
                     # but it is the part of the noise that decides where the teacher's ODE ends, so the student
                     # learns the teacher's noise-to-plan map and keeps its modes.
                     top = (n + k == cfg.grid_size - 1).view(-1, 1)
-                    if self.noise_basis is not None:
-                        theta_t = projected_parameter_noise(noise, self.noise_basis, student_in.shape[1], generator)
+                    if cfg.top_input == "noise_projection":
+                        if student.top_noise_basis is None:
+                            raise ValueError("paper_top_input noise_projection needs a student built with its basis")
+                        basis = student.top_noise_basis
+                        theta_t = projected_parameter_noise(noise, basis, student_in.shape[1], generator)
                     else:
                         theta_t = torch.randn(student_in.shape, generator=generator).to(student_in)
                     student_in = torch.where(top, theta_t, student_in)
