@@ -178,7 +178,7 @@ def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_
 
 
 def test_top_level_input_follows_the_inference_noise_unless_set() -> None:
-    assert DistillSection().top_input == "inference_noise"
+    assert DistillSection().top_input == "noise_projection"
     assert DistillSection(paper_inference_noise="teacher_estimate").top_input == "teacher_estimate"
     assert DistillSection(paper_top_input="teacher_estimate").top_input == "teacher_estimate"  # Algorithm 1 literally
     for top in ("inference_noise", "noise_projection"):
@@ -313,7 +313,9 @@ def test_noise_projection_student_stores_its_basis_and_round_trips() -> None:
     plans = [m.plan_params(obs, zeros, zeros, sampler, torch.Generator().manual_seed(3)) for m in (first, second)]
     torch.testing.assert_close(plans[0], plans[1])
     # Students of the other readings carry no basis and keep the tensors they always had.
-    plain = build_student(student_model_meta(model_meta("paper"), DistillSection(), 0.5))
+    plain = build_student(
+        student_model_meta(model_meta("paper"), DistillSection(paper_top_input="inference_noise"), 0.5)
+    )
     assert plain.top_noise_basis is None and "top_noise_basis" not in plain.state_dict()
 
 

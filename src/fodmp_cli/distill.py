@@ -8,9 +8,9 @@ Two variants, both trained against a frozen teacher taking one ODE step over ``s
   the distribution it was trained on; ``distill.paper_inference_noise: teacher_estimate`` feeds it what it saw
   in training instead (the teacher's estimate of trajectory noise; one more network call). By default
   (``distill.paper_top_input: auto``) the top grid level trains on what inference feeds: ``theta_T ~ N(0, I)``
-  for the paper's one-call inference; ``paper_top_input: teacher_estimate`` is Algorithm 1 to the letter;
-  ``paper_top_input: noise_projection`` makes that ``N(0, I)`` the coordinates of ``tau_T``'s own noise in the
-  decoder's range, so the student can learn the teacher's noise-to-plan map instead of its mean plan.
+  for the paper's one-call inference, drawn as the coordinates of ``tau_T``'s own noise in the decoder's range
+  (``noise_projection``), so the student can learn the teacher's noise-to-plan map and not only its mean plan
+  (``inference_noise``: independent draws); ``paper_top_input: teacher_estimate`` is Algorithm 1 to the letter.
 * ``trajectory`` -- self-consistent: the student reads the noisy trajectory ``tau_{n+k}`` itself and outputs
   parameters, with the boundary term applied to the least-squares fit of its input, so inference starts from
   trajectory noise ``N(0, sigma_max^2 I)`` exactly as in training.

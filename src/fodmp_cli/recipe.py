@@ -163,12 +163,11 @@ class DistillSection(Section):
     paper_top_input: Literal["auto", "teacher_estimate", "inference_noise", "noise_projection"] = Field(
         "auto",
         description="variant paper only: what the student reads at the top grid level in training. auto (default): "
-        "what its inference will feed it, theta_T ~ N(0, I) with paper_inference_noise standard_normal, the "
-        "teacher's estimate otherwise; teacher_estimate: E(tau_T), Algorithm 1 as written; inference_noise: N(0, I) "
-        "drawn independently of tau_T; noise_projection: N(0, I) that is tau_T's own noise in an orthonormal basis of "
-        "the decoder's range, read by the network as that trajectory noise. Trained on independent N(0, I), the "
-        "one-step student returns the teacher's mean plan for an observation, averaging modes the teacher keeps "
-        "apart; noise_projection keeps them (synthetic test) at the same one call (README)",
+        "what its inference will feed it, theta_T ~ N(0, I) as noise_projection with paper_inference_noise "
+        "standard_normal, the teacher's estimate otherwise; teacher_estimate: E(tau_T), Algorithm 1 as written; "
+        "noise_projection: N(0, I) that is tau_T's own noise in an orthonormal basis of the decoder's range, read by "
+        "the network as that trajectory noise; inference_noise: N(0, I) drawn independently of tau_T, so the student "
+        "returns the teacher's mean plan for an observation and averages modes the teacher keeps apart (README)",
     )
     inference_steps: int = Field(1, ge=1, le=3)
 
@@ -192,7 +191,7 @@ class DistillSection(Section):
         """``paper_top_input`` with ``auto`` resolved: the top level trains on what inference will feed."""
         if self.paper_top_input != "auto":
             return self.paper_top_input
-        return "inference_noise" if self.paper_inference_noise == "standard_normal" else "teacher_estimate"
+        return "noise_projection" if self.paper_inference_noise == "standard_normal" else "teacher_estimate"
 
 
 class EvalSection(Section):
