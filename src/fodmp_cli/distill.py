@@ -138,12 +138,12 @@ class ConsistencyStudent(nn.Module):
         """The trajectory the network reads for parameters ``inp``: their decoding, except top-level parameter
         noise under noise_projection, which is read as the trajectory noise it stands for."""
         basis = self.top_noise_basis
-        if basis is None:
+        top_level = self.sigma_max * (1 - 1e-6)  # the grid's top level, rounded to float32 or not
+        if basis is None or (isinstance(sigma, float) and sigma < top_level):
             return self.decode(inp, y0, dy0)[0]
         noise = (inp[:, : basis.shape[1]] @ basis.T * self.sigma_max).view(-1, self.shapes.pred_steps, self.shapes.dof)
-        top_level = self.sigma_max * (1 - 1e-6)  # the grid's top level, rounded to float32 or not
         if isinstance(sigma, float):
-            return noise if sigma >= top_level else self.decode(inp, y0, dy0)[0]
+            return noise
         top = (sigma >= top_level).view(-1, 1, 1)
         return torch.where(top, noise, self.decode(inp, y0, dy0)[0])
 
