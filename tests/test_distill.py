@@ -237,15 +237,18 @@ def end_statistics(end: torch.Tensor) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize(
-    ("variant", "top_input"),
+    ("variant", "top_input", "endpoint_weight"),
     [
-        ("trajectory", None),
-        ("paper", "teacher_estimate"),
-        ("paper", "inference_noise"),
-        ("paper", "noise_projection"),
+        ("trajectory", None, 0.0),
+        ("paper", "teacher_estimate", 0.0),
+        ("paper", "inference_noise", 0.0),
+        ("paper", "noise_projection", 0.0),
+        ("paper", "noise_projection", 1.0),
     ],
 )
-def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: str, top_input: str | None) -> None:
+def test_one_step_student_matches_teacher_distribution(
+    tmp_path: Path, variant: str, top_input: str | None, endpoint_weight: float
+) -> None:
     gen = torch.Generator().manual_seed(0)
     windows = bimodal_windows(512, gen)
     torch.manual_seed(0)
@@ -267,6 +270,7 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: 
         sigma_max=5.0,
         teacher_solver="heun",
         target_ema=0.95,
+        endpoint_weight=endpoint_weight,
         **({"paper_top_input": top_input} if top_input else {}),
     )
     meta = model_meta(variant)
@@ -284,11 +288,24 @@ def test_one_step_student_matches_teacher_distribution(tmp_path: Path, variant: 
     frac0, err0 = end_statistics(student_end(student.eval()))
     assert err0 > 0.4, (frac0, err0)
 
-    task = ConsistencyDistillationTask(windows, None, teacher, cfg)
+    teacher_sampler = {"solver": "euler", "steps": 10, "sigma_min": 0.05, "sigma_max": 5.0}
+    task = ConsistencyDistillationTask(windows, None, teacher, cfg, teacher_sampler)
     trained = train(
         student.train(), task, settings(400, 1e-3, {"target": 0.95}), tmp_path / "student", quiet=True
     ).ema.eval()
     frac1, err1 = end_statistics(student_end(trained))
+    if top_input == "noise_projection":
+        # Which mode the student picks for the parameter noise that stands for trajectory noise z, against the
+        # mode the teacher's 10 steps reach from z itself.
+        z = torch.randn(2000, STEPS, 1, generator=torch.Generator().manual_seed(4))
+        with torch.no_grad():
+            theta = projected_parameter_noise(z, trained.top_noise_basis, trained.decoder.num_params, torch.Generator())
+            mine = trained.decode(trained(theta, obs, zeros, zeros, 5.0), zeros, zeros)[0][:, -1, 0]
+        teacher_from_z = teacher.sample(obs, zeros, zeros, geometric_sigmas(5.0, 0.05, 10).float(), "euler", noise=z)
+        theirs = teacher.decode(teacher_from_z, zeros, zeros)[0][:, -1, 0]
+        same_mode = float(((mine > 0) == (theirs > 0)).double().mean())
+        # The student has learned the teacher's noise-to-plan map, not only its two modes (0.5 by chance).
+        assert same_mode > 0.9, same_mode
     if top_input == "inference_noise":
         # The documented trade-off: trained on N(0, I) at the top level, whose draws say nothing about the mode,
         # the student returns the teacher's mean plan for the observation; here, between the two modes.
@@ -367,3 +384,62 @@ def test_teacher_substeps_follow_the_ode_across_the_skip_interval() -> None:
     torch.testing.assert_close(ode(1), one)
     torch.testing.assert_close(ode(3), three)
     assert float((ode(3) - one).abs().max()) > 1e-4  # the sub-steps are a different (finer) solve
+
+
+def test_endpoint_weight_needs_noise_the_student_shares_with_the_teacher() -> None:
+    assert DistillSection(endpoint_weight=1.0).top_input == "noise_projection"
+    DistillSection(variant="trajectory", endpoint_weight=1.0)
+    for top in ("inference_noise", "teacher_estimate"):
+        with pytest.raises(ValueError, match=f"top input is {top}"):
+            DistillSection(endpoint_weight=1.0, paper_top_input=top)
+    teacher, windows = build_denoiser(model_meta("paper")).eval(), bimodal_windows(8, torch.Generator())
+    with pytest.raises(ValueError, match="teacher's sampler"):
+        ConsistencyDistillationTask(windows, None, teacher, DistillSection(endpoint_weight=1.0))
+
+
+@pytest.mark.parametrize("variant", ["paper", "trajectory"])
+def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(variant: str) -> None:
+    torch.manual_seed(0)
+    meta = model_meta(variant)
+    meta["student"]["top_noise_projection"] = variant == "paper"
+    teacher, student = build_denoiser(meta).eval(), build_student(meta)
+    student.net.load_state_dict(teacher.net.state_dict())
+    cfg = DistillSection(variant=variant, grid_size=4, endpoint_weight=0.5)
+    sampler = {"solver": "euler", "steps": 6, "sigma_min": 0.05, "sigma_max": 5.0}
+    windows = bimodal_windows(64, torch.Generator().manual_seed(0))
+    task = ConsistencyDistillationTask(windows, None, teacher, cfg, sampler)
+    calls: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    class Recording(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.module = student
+
+        def forward(self, inp, obs, y0, dy0, sigma):
+            calls.append((inp.detach().clone(), sigma.clone()))
+            return self.module(inp, obs, y0, dy0, sigma)
+
+    batch = task.sample_batch(torch.Generator().manual_seed(1), 32, torch.device("cpu"))
+    loss, metrics = task._consistency_loss(Recording(), student, batch, torch.Generator().manual_seed(2))
+    assert len(calls) == 1  # both terms in one forward: DDP all-reduces once per step
+    inp, sigma = calls[0]
+    assert inp.shape[0] == 64 and bool((sigma[32:] == cfg.sigma_max).all())
+    # Replay the loss's draws: levels, tau's noise, then the endpoint noise z.
+    replay = torch.Generator().manual_seed(2)
+    torch.randint(0, cfg.grid_size - cfg.skip, (32,), generator=replay)
+    torch.randn(batch["traj"].shape, generator=replay)
+    z = torch.randn(batch["traj"].shape, generator=replay)
+    obs, y0, dy0 = batch["obs"], batch["y0"], batch["dy0"]
+    if variant == "paper":
+        theta = projected_parameter_noise(z, student.top_noise_basis, student.decoder.num_params, torch.Generator())
+    else:
+        theta = z * cfg.sigma_max
+    torch.testing.assert_close(inp[32:], theta)
+    with torch.no_grad():
+        plan_params = teacher.sample(obs, y0, dy0, geometric_sigmas(5.0, 0.05, 6).float(), "euler", noise=z)
+        plan = teacher.decode(plan_params, y0, dy0)[0]
+        mine = student.decode(student(theta, obs, y0, dy0, cfg.sigma_max), y0, dy0)[0]
+    expected = float(pseudo_huber(mine - plan).mean())
+    assert metrics["endpoint_loss"] == pytest.approx(expected, rel=1e-4)
+    assert float(loss.detach()) == pytest.approx(metrics["consistency_loss"] + 0.5 * expected, rel=1e-5)
+    assert expected > 1e-3  # an untrained student is measurably off the teacher's plan: the term can fail

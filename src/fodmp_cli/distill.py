@@ -39,7 +39,7 @@ from fodmp_cli.api import Decoder
 from fodmp_cli.artifacts import atomic_write_json, load_policy_tensors, manifest, read_policy_metadata, save_policy
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.denoiser import TrajectoryDenoiser, build_denoiser
-from fodmp_cli.diffusion import Level, Preconditioning, karras_sigmas, ode_step
+from fodmp_cli.diffusion import Level, Preconditioning, geometric_sigmas, karras_sigmas, ode_step
 from fodmp_cli.errors import UserError
 from fodmp_cli.nets import NetShapes
 from fodmp_cli.recipe import DistillSection, Recipe
@@ -272,12 +272,23 @@ def pseudo_huber(diff: torch.Tensor) -> torch.Tensor:
 class ConsistencyDistillationTask:
     """Algorithm 1 as a :class:`fodmp_cli.train.TrainTask` (the target network is the loop's ``target`` EMA)."""
 
-    def __init__(self, train_windows: Any, val_windows: Any, teacher: TrajectoryDenoiser, cfg: DistillSection) -> None:
+    def __init__(
+        self,
+        train_windows: Any,
+        val_windows: Any,
+        teacher: TrajectoryDenoiser,
+        cfg: DistillSection,
+        teacher_sampler: dict[str, Any] | None = None,
+    ) -> None:
         self.train_windows = train_windows
         self.val_windows = val_windows
         self.teacher = teacher.eval().requires_grad_(False)
         self.cfg = cfg
         self.grid = torch.flip(karras_sigmas(cfg.sigma_max, cfg.sigma_min, cfg.grid_size, cfg.rho), [0])  # ascending
+        # endpoint_weight: the teacher's own sampler (levels and solver, from its policy file) makes the plans.
+        self.teacher_sampler = teacher_sampler
+        if cfg.endpoint_weight > 0 and teacher_sampler is None:
+            raise ValueError("distill.endpoint_weight needs the teacher's sampler settings")
 
     def sample_batch(
         self, generator: torch.Generator, batch_size: int, device: torch.device
@@ -307,9 +318,48 @@ class ConsistencyDistillationTask:
             x = ode_step(denoise, x, start, t_to if j == substeps - 1 else end, self.cfg.teacher_solver)
         return x
 
+    def _teacher_plan(self, batch: dict[str, torch.Tensor], noise: torch.Tensor) -> torch.Tensor:
+        """The frozen teacher's plan (positions) from unit trajectory noise, with its own multi-step sampler."""
+        s = self.teacher_sampler
+        assert s is not None
+        sigmas = geometric_sigmas(float(s["sigma_max"]), float(s["sigma_min"]), int(s["steps"])).float()
+        params = self.teacher.sample(batch["obs"], batch["y0"], batch["dy0"], sigmas, s["solver"], noise=noise)
+        return self.teacher.decode(params, batch["y0"], batch["dy0"])[0]
+
+    def _top_input(
+        self, student: ConsistencyStudent, noise: torch.Tensor, num_params: int, generator: torch.Generator
+    ) -> torch.Tensor:
+        """What the student reads at sigma_max for unit trajectory noise ``noise``: the noisy trajectory itself
+        (variant trajectory) or the noise's coordinates in the decoder's range (noise_projection)."""
+        if self.cfg.variant == "trajectory":
+            return noise * self.cfg.sigma_max
+        if student.top_noise_basis is None:
+            raise ValueError("paper_top_input noise_projection needs a student built with its basis")
+        return projected_parameter_noise(noise, student.top_noise_basis, num_params, generator)
+
+    def _distance(
+        self, student: ConsistencyStudent, pred: torch.Tensor, target: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
+    ) -> torch.Tensor:
+        """Per-sample distance between two parameter batches, in the recipe's space."""
+        if self.cfg.distance_space == "trajectory":
+            diff = student.decode(pred, y0, dy0)[0] - student.decode(target, y0, dy0)[0]
+        else:
+            diff = pred - target
+        return pseudo_huber(diff) if self.cfg.distance == "pseudo_huber" else (diff.reshape(len(diff), -1) ** 2).mean(1)
+
+    def _plan_distance(
+        self, student: ConsistencyStudent, pred: torch.Tensor, plan: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
+    ) -> torch.Tensor:
+        """Per-sample distance of predicted parameters to a teacher plan given as positions."""
+        if self.cfg.distance_space == "trajectory":
+            diff = student.decode(pred, y0, dy0)[0] - plan
+        else:
+            diff = pred - self.teacher.decoder.fit(plan, y0, dy0)
+        return pseudo_huber(diff) if self.cfg.distance == "pseudo_huber" else (diff.reshape(len(diff), -1) ** 2).mean(1)
+
     def _consistency_loss(
         self, model: nn.Module, target_net: nn.Module, batch: dict[str, torch.Tensor], generator: torch.Generator
-    ) -> torch.Tensor:
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.cfg
         traj, obs, y0, dy0 = batch["traj"], batch["obs"], batch["y0"], batch["dy0"]
         batch_size, k = traj.shape[0], cfg.skip
@@ -335,25 +385,37 @@ class ConsistencyDistillationTask:
                     # learns the teacher's noise-to-plan map and keeps its modes.
                     top = (n + k == cfg.grid_size - 1).view(-1, 1)
                     if cfg.top_input == "noise_projection":
-                        if student.top_noise_basis is None:
-                            raise ValueError("paper_top_input noise_projection needs a student built with its basis")
-                        basis = student.top_noise_basis
-                        theta_t = projected_parameter_noise(noise, basis, student_in.shape[1], generator)
+                        theta_t = self._top_input(student, noise, student_in.shape[1], generator)
                     else:
                         theta_t = torch.randn(student_in.shape, generator=generator).to(student_in)
                     student_in = torch.where(top, theta_t, student_in)
             target = target_net(target_in, obs, y0, dy0, t_n)
-        pred = model(student_in, obs, y0, dy0, t_nk)
-        if cfg.distance_space == "trajectory":
-            diff = student.decode(pred, y0, dy0)[0] - student.decode(target, y0, dy0)[0]
-        else:
-            diff = pred - target
-        dist = pseudo_huber(diff) if cfg.distance == "pseudo_huber" else (diff.reshape(batch_size, -1) ** 2).mean(1)
         weight = 1.0 / (t_nk - t_n) if cfg.weighting == "inverse_step" else torch.ones_like(t_n)
-        return (weight * dist).mean()
+        if cfg.endpoint_weight <= 0:
+            pred = model(student_in, obs, y0, dy0, t_nk)
+            return (weight * self._distance(student, pred, target, y0, dy0)).mean(), {}
+        # Endpoint term: the same observations with fresh noise z, the student at sigma_max against the teacher's
+        # full sampler from z. One forward over both halves (DDP all-reduces once per step).
+        end_noise = torch.randn(traj.shape, generator=generator).to(traj.device)
+        with torch.no_grad():
+            plan = self._teacher_plan(batch, end_noise)
+            end_in = self._top_input(student, end_noise, student_in.shape[1], generator)
+        top_sigma = torch.full_like(t_nk, cfg.sigma_max)
+        both = model(
+            torch.cat([student_in, end_in]),
+            torch.cat([obs, obs]),
+            torch.cat([y0, y0]),
+            torch.cat([dy0, dy0]),
+            torch.cat([t_nk, top_sigma]),
+        )
+        pred, end_pred = both[:batch_size], both[batch_size:]
+        consistency = (weight * self._distance(student, pred, target, y0, dy0)).mean()
+        endpoint = self._plan_distance(student, end_pred, plan, y0, dy0).mean()
+        metrics = {"consistency_loss": float(consistency.detach()), "endpoint_loss": float(endpoint.detach())}
+        return consistency + cfg.endpoint_weight * endpoint, metrics
 
     def loss(self, model, batch, emas, generator):
-        return self._consistency_loss(model, emas["target"], batch, generator), {}
+        return self._consistency_loss(model, emas["target"], batch, generator)
 
     @torch.no_grad()
     def validation_loss(self, model: nn.Module, generator: torch.Generator, device: torch.device) -> float | None:
@@ -419,7 +481,7 @@ def distill(
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
     settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
-    task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg)
+    task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg, teacher_meta["sampler"])
     run_dir = out or recipe.path(cfg.run_dir)
     try:
         result = train(

@@ -169,6 +169,14 @@ class DistillSection(Section):
         "the network as that trajectory noise; inference_noise: N(0, I) drawn independently of tau_T, so the student "
         "returns the teacher's mean plan for an observation and averages modes the teacher keeps apart (README)",
     )
+    endpoint_weight: float = Field(
+        0.0,
+        ge=0.0,
+        description="weight of a term added to the consistency loss: the student's one-step plan from trajectory "
+        "noise z against the frozen teacher's full sampler run from the same z (direct distillation of the teacher's "
+        "noise-to-plan map, Luhman & Luhman 2021). 0 (default): Algorithm 1's loss only. Needs variant trajectory or "
+        "paper_top_input noise_projection, where the student's top-level input is a function of z",
+    )
     inference_steps: int = Field(1, ge=1, le=3)
 
     @model_validator(mode="after")
@@ -184,6 +192,11 @@ class DistillSection(Section):
             )
         if self.skip >= self.grid_size:
             raise ValueError(f"skip ({self.skip}) must be smaller than grid_size ({self.grid_size})")
+        if self.endpoint_weight > 0 and self.variant == "paper" and self.top_input != "noise_projection":
+            raise ValueError(
+                f"endpoint_weight needs the student's noise to stand for the teacher's: variant trajectory or "
+                f"paper_top_input noise_projection (this recipe's top input is {self.top_input})"
+            )
         return self
 
     @property
