@@ -12,6 +12,9 @@ decoder's range (the part a ``paper_top_input: noise_projection`` student reads)
   parameter noise stands for; at or above ``vs_teacher`` the student has not learned the teacher's noise-to-plan
   map, only its typical plan.
 
+``--split train`` compares on the windows the student was distilled on instead: a student that matches its
+teacher there but not on held-out windows has learned the map only where it was shown it.
+
 Writes JSON (``--out``); numbers, not timings, so the machine's load does not matter.
 """
 
@@ -36,14 +39,15 @@ def rms(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 class Windows:
-    """A fixed sample of the recipe's validation windows in the teacher's normalized space."""
+    """A fixed sample of the recipe's validation (or training) windows in the teacher's normalized space."""
 
-    def __init__(self, recipe_path: Path, teacher: Policy, count: int) -> None:
+    def __init__(self, recipe_path: Path, teacher: Policy, count: int, split: str = "val") -> None:
         recipe = load_recipe(recipe_path)
-        val = load_training_data(recipe, recipe.path(recipe.data.path), normalizer=teacher.normalizer).val
-        if val is None:
+        data = load_training_data(recipe, recipe.path(recipe.data.path), normalizer=teacher.normalizer)
+        windows = data.val if split == "val" else data.train
+        if windows is None:
             raise SystemExit(f"{recipe_path}: the recipe keeps no validation episodes (data.val_fraction)")
-        batch = val.select(torch.randperm(len(val), generator=torch.Generator().manual_seed(0))[:count])
+        batch = windows.select(torch.randperm(len(windows), generator=torch.Generator().manual_seed(0))[:count])
         self.obs, self.y0, self.dy0, self.traj = batch["obs"], batch["y0"], batch["dy0"], batch["traj"]
 
 
@@ -79,13 +83,19 @@ def main() -> None:
     parser.add_argument("teacher", type=Path)
     parser.add_argument("students", type=Path, nargs="*")
     parser.add_argument("--windows", type=int, default=512, help="validation windows to compare on")
+    parser.add_argument(
+        "--split",
+        choices=["val", "train"],
+        default="val",
+        help="held-out validation windows (default) or the windows the student was distilled on",
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/consistency.json"))
     args = parser.parse_args()
     torch.set_num_threads(1)
 
     teacher = Policy.from_file(resolve_policy_path(args.teacher))
     steps = int(teacher.sampler["steps"])
-    w = Windows(args.recipe, teacher, args.windows)
+    w = Windows(args.recipe, teacher, args.windows, args.split)
     gen = torch.Generator().manual_seed(1)
     z1, z2 = (torch.randn(w.traj.shape, generator=gen) for _ in range(2))
     basis = decoder_noise_basis(teacher.model.decoder)
@@ -96,6 +106,7 @@ def main() -> None:
     report = {
         "recipe": str(args.recipe),
         "windows": len(w.obs),
+        "split": args.split,
         "teacher": {
             "path": str(args.teacher),
             "steps": steps,

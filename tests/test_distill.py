@@ -397,18 +397,18 @@ def test_endpoint_weight_needs_noise_the_student_shares_with_the_teacher() -> No
         ConsistencyDistillationTask(windows, None, teacher, DistillSection(endpoint_weight=1.0))
 
 
-@pytest.mark.parametrize("variant", ["paper", "trajectory"])
-def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(variant: str) -> None:
+@pytest.mark.parametrize(("variant", "obs_noise"), [("paper", 0.0), ("trajectory", 0.0), ("paper", 0.1)])
+def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(variant: str, obs_noise: float) -> None:
     torch.manual_seed(0)
     meta = model_meta(variant)
     meta["student"]["top_noise_projection"] = variant == "paper"
     teacher, student = build_denoiser(meta).eval(), build_student(meta)
     student.net.load_state_dict(teacher.net.state_dict())
-    cfg = DistillSection(variant=variant, grid_size=4, endpoint_weight=0.5)
+    cfg = DistillSection(variant=variant, grid_size=4, endpoint_weight=0.5, endpoint_obs_noise=obs_noise)
     sampler = {"solver": "euler", "steps": 6, "sigma_min": 0.05, "sigma_max": 5.0}
     windows = bimodal_windows(64, torch.Generator().manual_seed(0))
     task = ConsistencyDistillationTask(windows, None, teacher, cfg, sampler)
-    calls: list[tuple[torch.Tensor, torch.Tensor]] = []
+    calls: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
     class Recording(torch.nn.Module):
         def __init__(self) -> None:
@@ -416,13 +416,13 @@ def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(
             self.module = student
 
         def forward(self, inp, obs, y0, dy0, sigma):
-            calls.append((inp.detach().clone(), sigma.clone()))
+            calls.append((inp.detach().clone(), sigma.clone(), obs.clone()))
             return self.module(inp, obs, y0, dy0, sigma)
 
     batch = task.sample_batch(torch.Generator().manual_seed(1), 32, torch.device("cpu"))
     loss, metrics = task._consistency_loss(Recording(), student, batch, torch.Generator().manual_seed(2))
     assert len(calls) == 1  # both terms in one forward: DDP all-reduces once per step
-    inp, sigma = calls[0]
+    inp, sigma, seen_obs = calls[0]
     assert inp.shape[0] == 64 and bool((sigma[32:] == cfg.sigma_max).all())
     # Replay the loss's draws: levels, tau's noise, then the endpoint noise z.
     replay = torch.Generator().manual_seed(2)
@@ -430,6 +430,11 @@ def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(
     torch.randn(batch["traj"].shape, generator=replay)
     z = torch.randn(batch["traj"].shape, generator=replay)
     obs, y0, dy0 = batch["obs"], batch["y0"], batch["dy0"]
+    torch.testing.assert_close(seen_obs[:32], obs)
+    if obs_noise:  # the endpoint half asks teacher and student about observations near the batch's
+        obs = obs + obs_noise * torch.randn(obs.shape, generator=replay)
+        assert float((seen_obs[32:] - batch["obs"]).abs().max()) > 0.05
+    torch.testing.assert_close(seen_obs[32:], obs)
     if variant == "paper":
         theta = projected_parameter_noise(z, student.top_noise_basis, student.decoder.num_params, torch.Generator())
     else:

@@ -397,13 +397,16 @@ class ConsistencyDistillationTask:
         # Endpoint term: the same observations with fresh noise z, the student at sigma_max against the teacher's
         # full sampler from z. One forward over both halves (DDP all-reduces once per step).
         end_noise = torch.randn(traj.shape, generator=generator).to(traj.device)
+        end_obs = obs
+        if cfg.endpoint_obs_noise > 0:
+            end_obs = obs + cfg.endpoint_obs_noise * torch.randn(obs.shape, generator=generator).to(obs)
         with torch.no_grad():
-            plan = self._teacher_plan(batch, end_noise)
+            plan = self._teacher_plan({**batch, "obs": end_obs}, end_noise)
             end_in = self._top_input(student, end_noise, student_in.shape[1], generator)
         top_sigma = torch.full_like(t_nk, cfg.sigma_max)
         both = model(
             torch.cat([student_in, end_in]),
-            torch.cat([obs, obs]),
+            torch.cat([obs, end_obs]),
             torch.cat([y0, y0]),
             torch.cat([dy0, dy0]),
             torch.cat([t_nk, top_sigma]),

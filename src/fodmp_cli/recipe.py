@@ -177,6 +177,13 @@ class DistillSection(Section):
         "noise-to-plan map, Luhman & Luhman 2021). 0 (default): Algorithm 1's loss only. Needs variant trajectory or "
         "paper_top_input noise_projection, where the student's top-level input is a function of z",
     )
+    endpoint_obs_noise: float = Field(
+        0.0,
+        ge=0.0,
+        description="std of Gaussian jitter added to the normalized observations of the endpoint term: the teacher "
+        "is asked, and the student taught, near the demonstrations too, not only on them (closed-loop control leaves "
+        "them); 0 (default): the demonstrations' observations",
+    )
     inference_steps: int = Field(1, ge=1, le=3)
 
     @model_validator(mode="after")
