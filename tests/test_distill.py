@@ -448,3 +448,37 @@ def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(
     assert metrics["endpoint_loss"] == pytest.approx(expected, rel=1e-4)
     assert float(loss.detach()) == pytest.approx(metrics["consistency_loss"] + 0.5 * expected, rel=1e-5)
     assert expected > 1e-3  # an untrained student is measurably off the teacher's plan: the term can fail
+
+
+def test_endpoint_term_draws_its_states_from_recorded_plan_inputs() -> None:
+    torch.manual_seed(0)
+    meta = model_meta("paper")
+    meta["student"]["top_noise_projection"] = True
+    teacher, student = build_denoiser(meta).eval(), build_student(meta)
+    pool = {"obs": torch.randn(10, 1, 1) + 5.0, "y0": torch.randn(10, 1), "dy0": torch.randn(10, 1)}
+    cfg = DistillSection(grid_size=4, endpoint_weight=1.0)
+    sampler = {"solver": "euler", "steps": 3, "sigma_min": 0.05, "sigma_max": 5.0}
+    task = ConsistencyDistillationTask(bimodal_windows(64, torch.Generator()), None, teacher, cfg, sampler, pool)
+    batch = task.sample_batch(torch.Generator().manual_seed(1), 16, torch.device("cpu"))
+    # Every endpoint row is one of the pool's rows, whole (obs with its own y0 and dy0).
+    for i in range(16):
+        row = int((pool["obs"].view(-1) == batch["endpoint_obs"][i].view(-1)).nonzero())
+        assert torch.equal(batch["endpoint_y0"][i], pool["y0"][row])
+        assert torch.equal(batch["endpoint_dy0"][i], pool["dy0"][row])
+    seen: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+
+    class Recording(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.module = student
+
+        def forward(self, inp, obs, y0, dy0, sigma):
+            seen.append((obs.clone(), y0.clone(), dy0.clone()))
+            return self.module(inp, obs, y0, dy0, sigma)
+
+    task._consistency_loss(Recording(), student, batch, torch.Generator().manual_seed(2))
+    obs, y0, dy0 = seen[0]
+    torch.testing.assert_close(obs[:16], batch["obs"])  # the consistency half keeps the demonstrations' states
+    torch.testing.assert_close(obs[16:], batch["endpoint_obs"])
+    torch.testing.assert_close(y0[16:], batch["endpoint_y0"])
+    torch.testing.assert_close(dy0[16:], batch["endpoint_dy0"])

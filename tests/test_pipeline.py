@@ -10,6 +10,7 @@ import pytest
 from conftest import REPO
 from fodmp_cli.artifacts import read_policy_metadata
 from fodmp_cli.cli import main
+from fodmp_cli.data.plan_inputs import load_plan_inputs
 from fodmp_cli.pipeline import _stamp_path
 
 RECIPE = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
@@ -70,6 +71,33 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     # ... and refused, by name, where it cannot apply: the paper's parameter-noise student is one-step only.
     assert main(["eval", "stages/student", "--episodes", "1", "--sampler-steps", "2", "--quiet"]) == 2
     assert "multistep sampling needs variant trajectory" in capsys.readouterr().err
+
+
+def test_recorded_plan_inputs_feed_the_endpoint_term(
+    workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`fodmp eval --record-inputs` writes each plan's inputs; `distill.endpoint_observations` distils on them."""
+    monkeypatch.chdir(workdir)
+    rec = cli_json(
+        capsys, "eval", "stages/teacher", "--episodes", "1", "--seed", "2000000", "--out", "stages/rec.json",
+        "--record-inputs", "stages/inputs.safetensors",
+    )  # fmt: skip
+    rows = load_plan_inputs(Path("stages/inputs.safetensors"), 2, 39, 4)[0]
+    assert rec["plan_inputs_written_to"] == "stages/inputs.safetensors"
+    assert len(rows["obs"]) == rec["latency_ms"]["plans"] > 1 and "plan_inputs" not in rec
+    args = ["--teacher", "stages/teacher", "--data", "stages/data.zarr", "--steps", "4"]
+    inputs = "distill.endpoint_observations=stages/inputs.safetensors"
+    endpoint = ["--set", "distill.endpoint_weight=1.0", "--set", inputs]
+    student = cli_json(capsys, "distill", RECIPE, *args, "--out", "stages/student-endpoint", *endpoint)
+    assert student["steps"] == 4
+    manifest = json.loads(Path("stages/student-endpoint/manifest.json").read_text())
+    assert manifest["distill"]["endpoint_observations"] == "stages/inputs.safetensors"
+    # A file that is not plan inputs, or none at all, is refused by name before any training.
+    for bad, message in (("stages/teacher/policy.safetensors", "not a plan-inputs file"), ("nope.st", "not found")):
+        wrong = ["--set", "distill.endpoint_weight=1.0", "--set", f"distill.endpoint_observations={bad}"]
+        assert main(["distill", RECIPE, *args, "--out", "stages/bad", *wrong, "--quiet"]) == 2
+        assert message in capsys.readouterr().err
+    assert not Path("stages/bad/policy.safetensors").exists()
 
 
 def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(

@@ -279,6 +279,7 @@ class ConsistencyDistillationTask:
         teacher: TrajectoryDenoiser,
         cfg: DistillSection,
         teacher_sampler: dict[str, Any] | None = None,
+        endpoint_pool: dict[str, torch.Tensor] | None = None,
     ) -> None:
         self.train_windows = train_windows
         self.val_windows = val_windows
@@ -287,6 +288,8 @@ class ConsistencyDistillationTask:
         self.grid = torch.flip(karras_sigmas(cfg.sigma_max, cfg.sigma_min, cfg.grid_size, cfg.rho), [0])  # ascending
         # endpoint_weight: the teacher's own sampler (levels and solver, from its policy file) makes the plans.
         self.teacher_sampler = teacher_sampler
+        # endpoint_observations: normalized obs/y0/dy0 the endpoint term draws from instead of the batch's.
+        self.endpoint_pool = endpoint_pool
         if cfg.endpoint_weight > 0 and teacher_sampler is None:
             raise ValueError("distill.endpoint_weight needs the teacher's sampler settings")
 
@@ -296,7 +299,11 @@ class ConsistencyDistillationTask:
         index = torch.randint(len(self.train_windows), (batch_size,), generator=generator)
         if next(self.teacher.parameters()).device != device:
             self.teacher.to(device)  # the frozen teacher runs where the student trains
-        return {k: v.to(device) for k, v in self.train_windows.select(index).items()}
+        batch = {k: v.to(device) for k, v in self.train_windows.select(index).items()}
+        if self.endpoint_pool is not None:
+            rows = torch.randint(len(self.endpoint_pool["obs"]), (batch_size,), generator=generator)
+            batch.update({f"endpoint_{k}": v[rows].to(device) for k, v in self.endpoint_pool.items()})
+        return batch
 
     def _teacher_denoise(self, batch: dict[str, torch.Tensor]) -> Any:
         return lambda x, s: self.teacher(x, batch["obs"], batch["y0"], batch["dy0"], s)
@@ -397,23 +404,23 @@ class ConsistencyDistillationTask:
         # Endpoint term: the same observations with fresh noise z, the student at sigma_max against the teacher's
         # full sampler from z. One forward over both halves (DDP all-reduces once per step).
         end_noise = torch.randn(traj.shape, generator=generator).to(traj.device)
-        end_obs = obs
+        end = {k: batch.get(f"endpoint_{k}", batch[k]) for k in ("obs", "y0", "dy0")}
         if cfg.endpoint_obs_noise > 0:
-            end_obs = obs + cfg.endpoint_obs_noise * torch.randn(obs.shape, generator=generator).to(obs)
+            end["obs"] = end["obs"] + cfg.endpoint_obs_noise * torch.randn(obs.shape, generator=generator).to(obs)
         with torch.no_grad():
-            plan = self._teacher_plan({**batch, "obs": end_obs}, end_noise)
+            plan = self._teacher_plan(end, end_noise)
             end_in = self._top_input(student, end_noise, student_in.shape[1], generator)
         top_sigma = torch.full_like(t_nk, cfg.sigma_max)
         both = model(
             torch.cat([student_in, end_in]),
-            torch.cat([obs, end_obs]),
-            torch.cat([y0, y0]),
-            torch.cat([dy0, dy0]),
+            torch.cat([obs, end["obs"]]),
+            torch.cat([y0, end["y0"]]),
+            torch.cat([dy0, end["dy0"]]),
             torch.cat([t_nk, top_sigma]),
         )
         pred, end_pred = both[:batch_size], both[batch_size:]
         consistency = (weight * self._distance(student, pred, target, y0, dy0)).mean()
-        endpoint = self._plan_distance(student, end_pred, plan, y0, dy0).mean()
+        endpoint = self._plan_distance(student, end_pred, plan, end["y0"], end["dy0"]).mean()
         metrics = {"consistency_loss": float(consistency.detach()), "endpoint_loss": float(endpoint.detach())}
         return consistency + cfg.endpoint_weight * endpoint, metrics
 
@@ -434,6 +441,23 @@ class ConsistencyDistillationTask:
         params = student.plan_params(batch["obs"], batch["y0"], batch["dy0"], sampler, fixed)
         pos, _ = student.decode(params, batch["y0"], batch["dy0"])
         return float(torch.sqrt(((pos - batch["traj"]) ** 2).mean()))
+
+
+def _endpoint_pool(recipe: Recipe, teacher_meta: dict[str, Any], normalizer: Normalizer) -> dict[str, torch.Tensor]:
+    """``distill.endpoint_observations`` read, checked against the teacher and normalized like its windows."""
+    from fodmp_cli.data.plan_inputs import load_plan_inputs
+
+    model = teacher_meta["model"]
+    path = recipe.path(str(recipe.distill.endpoint_observations))
+    raw, meta = load_plan_inputs(path, int(model["obs_steps"]), int(model["obs_dim"]), int(model["dof"]))
+    recorded_env = (meta.get("env") or {}).get("name")
+    if recorded_env != recipe.env.name:
+        raise UserError(f"{path}: plan inputs recorded in env {recorded_env!r}, the recipe names {recipe.env.name!r}")
+    return {
+        "obs": normalizer.normalize("obs", raw["obs"]),
+        "y0": normalizer.normalize("traj", raw["y0"]),
+        "dy0": normalizer.scale_rate("traj", raw["dy0"]),
+    }
 
 
 def _noise_name(cfg: DistillSection) -> str:
@@ -484,7 +508,8 @@ def distill(
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
     settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
-    task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg, teacher_meta["sampler"])
+    pool = _endpoint_pool(recipe, teacher_meta, normalizer) if cfg.endpoint_observations else None
+    task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg, teacher_meta["sampler"], pool)
     run_dir = out or recipe.path(cfg.run_dir)
     try:
         result = train(

@@ -19,6 +19,7 @@ import numpy as np
 
 from fodmp_cli import registry
 from fodmp_cli.artifacts import atomic_write_json, file_sha256, read_policy_metadata
+from fodmp_cli.data.plan_inputs import save_plan_inputs
 from fodmp_cli.errors import UserError
 from fodmp_cli.policy import Policy, RecedingHorizonController, sampler_network_calls, sampler_with_steps
 
@@ -90,8 +91,11 @@ class EpisodeOutcome:
         }
 
 
-def run_episode(policy: Policy, plugin: Any, env: Any, seed: int, max_steps: int) -> dict[str, Any]:
-    controller = RecedingHorizonController(policy, plugin, policy.meta["action_mapping"]["initial_state"])
+def run_episode(
+    policy: Policy, plugin: Any, env: Any, seed: int, max_steps: int, record_inputs: bool = False
+) -> dict[str, Any]:
+    initial_state = policy.meta["action_mapping"]["initial_state"]
+    controller = RecedingHorizonController(policy, plugin, initial_state, record_inputs=record_inputs)
     policy.reseed(seed)
     obs, info = env.reset(seed=seed)
     record = plugin.record(obs, info)
@@ -106,16 +110,25 @@ def run_episode(policy: Policy, plugin: Any, env: Any, seed: int, max_steps: int
         if terminated or truncated:
             break
     commanded = np.asarray(controller.stats.commanded)
-    return {
+    result = {
         "seed": seed,
         **outcome.as_dict(),
         "plan_ms": controller.stats.plan_ms,
         "smoothness": smoothness(commanded, controller.stats.seams, policy.dt),
     }
+    if record_inputs:
+        inputs = controller.stats.plan_inputs
+        result["plan_inputs"] = [{"obs": o.tolist(), "y0": y.tolist(), "dy0": d.tolist()} for o, y, d in inputs]
+    return result
 
 
 def _rollouts(
-    policy_path: str, seeds: list[int], max_steps: int | None, threads: int | None, sampler_steps: int | None = None
+    policy_path: str,
+    seeds: list[int],
+    max_steps: int | None,
+    threads: int | None,
+    sampler_steps: int | None = None,
+    record_inputs: bool = False,
 ) -> str:
     """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries)."""
     import torch
@@ -139,7 +152,7 @@ def _rollouts(
         for _ in range(WARMUP_PLANS):
             controller.plan = None
             controller.act(plugin.record(obs, info))
-        results = [run_episode(policy, plugin, env, seed, limit) for seed in seeds]
+        results = [run_episode(policy, plugin, env, seed, limit, record_inputs) for seed in seeds]
     finally:
         env.close()
     return json.dumps(results)
@@ -154,9 +167,11 @@ def evaluate(
     out: Path | None = None,
     quiet: bool = False,
     sampler_steps: int | None = None,
+    record_inputs: Path | None = None,
 ) -> dict[str, Any]:
     """Roll the policy out on ``episodes`` seeds from ``seed``; ``sampler_steps`` overrides its sampler's step
-    count (the report then goes to ``RUN_DIR/eval-steps{N}.json``, never over the stage's ``eval.json``)."""
+    count (the report then goes to ``RUN_DIR/eval-steps{N}.json``, never over the stage's ``eval.json``);
+    ``record_inputs`` writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`)."""
     from fodmp_cli.progress import ProgressBar
 
     policy_path = resolve_policy_path(target)
@@ -167,29 +182,37 @@ def evaluate(
     if overlap:
         raise UserError(f"eval seeds overlap the training episodes' seeds (e.g. {overlap[:3]}); choose another --seed")
     started = time.time()
+    recording = record_inputs is not None
     chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
     results: list[dict[str, Any]] = []
     with ProgressBar("eval", total=episodes, quiet=quiet) as bar:
         if len(chunks) == 1:
             for s in seeds:
-                results.extend(json.loads(_rollouts(str(policy_path), [s], max_steps, 1, sampler_steps)))
+                results.extend(json.loads(_rollouts(str(policy_path), [s], max_steps, 1, sampler_steps, recording)))
                 bar.advance(1, status=f"success {sum(r['success'] for r in results)}/{len(results)}")
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(len(chunks)) as pool:
-                args = [(str(policy_path), c, max_steps, 1, sampler_steps) for c in chunks]
+                args = [(str(policy_path), c, max_steps, 1, sampler_steps, recording) for c in chunks]
                 pending = [pool.apply_async(_rollouts, a) for a in args]
                 for job in pending:
                     part = json.loads(job.get())
                     results.extend(part)
                     bar.advance(len(part), status=f"success {sum(r['success'] for r in results)}/{len(results)}")
     results.sort(key=lambda r: r["seed"])
+    if record_inputs is not None:
+        rows = [row for r in results for row in r.pop("plan_inputs")]
+        env_meta = {"name": meta["env"]["name"], "config": meta["env"]["config"]}
+        info = {"env": env_meta, "policy": str(policy_path), "seeds": [r["seed"] for r in results]}
+        save_plan_inputs(record_inputs, rows, info)
     report = summarize(meta, results, policy_path, time.time() - started, sampler_override=sampler_steps)
     default_name = "eval.json" if sampler_steps is None else f"eval-steps{sampler_steps}.json"
     out_path = out if out is not None else (target / default_name if target.is_dir() else None)
     if out_path is not None:
         atomic_write_json(out_path, report)
         report["written_to"] = str(out_path)
+    if record_inputs is not None:
+        report["plan_inputs_written_to"] = str(record_inputs)
     return report
 
 

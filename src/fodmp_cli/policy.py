@@ -194,6 +194,8 @@ class ControllerStats:
     plan_ms: list[float] = field(default_factory=list)
     commanded: list[np.ndarray] = field(default_factory=list)
     seams: list[int] = field(default_factory=list)  # indices into ``commanded`` where a new plan began
+    #: ``(obs_history, y0, dy0)`` of every plan, in env units, where the controller records them
+    plan_inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 class RecedingHorizonController:
@@ -204,10 +206,11 @@ class RecedingHorizonController:
     left the robot; that is what keeps ProDMP plans continuous across seams.
     """
 
-    def __init__(self, policy: Policy, plugin: Any, initial_state: str) -> None:
+    def __init__(self, policy: Policy, plugin: Any, initial_state: str, record_inputs: bool = False) -> None:
         self.policy = policy
         self.plugin = plugin
         self.initial_state = initial_state
+        self.record_inputs = record_inputs
         self.obs_key = plugin.spec().obs_key
 
     def reset(self, record: Mapping[str, np.ndarray]) -> None:
@@ -229,9 +232,10 @@ class RecedingHorizonController:
                 y0, dy0 = self.plugin.measured_trajectory_state(record)
             else:
                 y0, dy0 = self.y_prev, self.dy_prev
-            self.plan = self.policy.plan(
-                np.stack(self.history), np.asarray(y0, np.float64), np.asarray(dy0, np.float64)
-            )
+            inputs = (np.stack(self.history), np.asarray(y0, np.float64), np.asarray(dy0, np.float64))
+            self.plan = self.policy.plan(*inputs)
+            if self.record_inputs:
+                self.stats.plan_inputs.append(inputs)
             self.stats.plan_ms.append(self.plan.compute_ms)
             self.stats.seams.append(len(self.stats.commanded))
             self.index = 0

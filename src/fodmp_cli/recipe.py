@@ -184,6 +184,12 @@ class DistillSection(Section):
         "is asked, and the student taught, near the demonstrations too, not only on them (closed-loop control leaves "
         "them); 0 (default): the demonstrations' observations",
     )
+    endpoint_observations: str | None = Field(
+        None,
+        description="plan-inputs file (`fodmp eval TEACHER --record-inputs FILE`, seeds apart from the eval's) whose "
+        "observations and initial states the endpoint term draws instead of the batch's: the teacher is asked, and "
+        "the student taught, at states its closed-loop control reaches. None (default): the batch's",
+    )
     inference_steps: int = Field(1, ge=1, le=3)
 
     @model_validator(mode="after")
@@ -199,6 +205,8 @@ class DistillSection(Section):
             )
         if self.skip >= self.grid_size:
             raise ValueError(f"skip ({self.skip}) must be smaller than grid_size ({self.grid_size})")
+        if (self.endpoint_obs_noise > 0 or self.endpoint_observations) and self.endpoint_weight <= 0:
+            raise ValueError("endpoint_obs_noise and endpoint_observations need endpoint_weight > 0")
         if self.endpoint_weight > 0 and self.variant == "paper" and self.top_input != "noise_projection":
             raise ValueError(
                 f"endpoint_weight needs the student's noise to stand for the teacher's: variant trajectory or "

@@ -28,6 +28,14 @@ def eval_command(
         ),
     ] = None,
     out: Annotated[Path | None, typer.Option("--out", help="write the report here (default RUN_DIR/eval.json)")] = None,
+    record_inputs: Annotated[
+        Path | None,
+        typer.Option(
+            "--record-inputs",
+            help="also write every plan's inputs (observation history, y0, dy0) to this safetensors file, for "
+            "distill.endpoint_observations; use seeds apart from the ones you evaluate on",
+        ),
+    ] = None,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -46,6 +54,7 @@ def eval_command(
         out=out,
         quiet=quiet,
         sampler_steps=sampler_steps,
+        record_inputs=record_inputs,
     )
     lat = report["latency_ms"]
     text = (
