@@ -7,3 +7,6 @@ teacher:
   run_dir: runs/{name}/dp
 distill:
   run_dir: runs/{name}/manicm
+  # The ManiCM-style rows were measured without the endpoint term the ProDMP recipe sets.
+  endpoint_weight: 0.0
+  endpoint_obs_noise: 0.0

@@ -26,3 +26,6 @@ teacher:
   sampler_steps: 10
 distill:
   steps: 3000
+  # The endpoint term (README, Distillation): 100% on 200 held-out seeds against 93% without it (MPD: 100%).
+  endpoint_weight: 1.0
+  endpoint_obs_noise: 0.05

@@ -29,3 +29,7 @@ teacher:
   sampler_steps: 10
 distill:
   steps: 3000
+  # The endpoint term (README, Distillation): 72% on 300 held-out seeds in one call, against 61% without it
+  # (MPD: 77%); jitter 0.2 read the same 72%, 0.05 70%, none 64%.
+  endpoint_weight: 1.0
+  endpoint_obs_noise: 0.1
