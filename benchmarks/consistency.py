@@ -82,15 +82,17 @@ def main() -> None:
     parser.add_argument("recipe", type=Path)
     parser.add_argument("teacher", type=Path)
     parser.add_argument("students", type=Path, nargs="*")
-    parser.add_argument("--windows", type=int, default=512, help="validation windows to compare on")
+    parser.add_argument("--windows", type=int, default=512, help="windows to compare on")
     parser.add_argument(
         "--split",
         choices=["val", "train"],
         default="val",
         help="held-out validation windows (default) or the windows the student was distilled on",
     )
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/consistency.json"))
+    parser.add_argument("--out", type=Path, help="default: benchmarks/results/consistency[-train].json")
     args = parser.parse_args()
+    if args.out is None:
+        args.out = Path(f"benchmarks/results/consistency{'-train' if args.split == 'train' else ''}.json")
     torch.set_num_threads(1)
 
     teacher = Policy.from_file(resolve_policy_path(args.teacher))

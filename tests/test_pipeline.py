@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from conftest import REPO
 from fodmp_cli.artifacts import read_policy_metadata
 from fodmp_cli.cli import main
-from fodmp_cli.data.plan_inputs import load_plan_inputs
-from fodmp_cli.pipeline import _stamp_path
+from fodmp_cli.data.plan_inputs import load_plan_inputs, save_plan_inputs
+from fodmp_cli.pipeline import _stamp_path, stage_keys
+from fodmp_cli.recipe import load_recipe
 
 RECIPE = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
 EVAL_KEYS = {"method", "env", "episodes", "success_rate", "mean_score", "sampler_steps", "latency_ms", "seeds"}
@@ -92,12 +94,43 @@ def test_recorded_plan_inputs_feed_the_endpoint_term(
     assert student["steps"] == 4
     manifest = json.loads(Path("stages/student-endpoint/manifest.json").read_text())
     assert manifest["distill"]["endpoint_observations"] == "stages/inputs.safetensors"
+    recorded = read_policy_metadata(Path("stages/student-endpoint/policy.safetensors"))["endpoint_observations"]
+    assert recorded["rows"] == len(rows["obs"]) and recorded["seeds"] == [2000000] and len(recorded["sha256"]) == 64
+    # The recorded episodes are training data now: evaluating the student on them is refused.
+    assert main(["eval", "stages/student-endpoint", "--episodes", "1", "--seed", "2000000", "--quiet"]) == 2
+    assert "overlap the training episodes" in capsys.readouterr().err
+    # Inputs recorded in another setup of the same env (here another MetaWorld task) are refused by name.
+    other = load_plan_inputs(Path("stages/inputs.safetensors"), 2, 39, 4)[1]
+    other["env"]["config"]["task"] = "dial-turn-v3"
+    as_rows = [{k: rows[k][i].numpy() for k in rows} for i in range(len(rows["obs"]))]
+    save_plan_inputs(Path("stages/other-task.safetensors"), as_rows, {k: other[k] for k in ("env", "seeds")})
     # A file that is not plan inputs, or none at all, is refused by name before any training.
-    for bad, message in (("stages/teacher/policy.safetensors", "not a plan-inputs file"), ("nope.st", "not found")):
+    for bad, message in (
+        ("stages/teacher/policy.safetensors", "not a plan-inputs file"),
+        ("nope.st", "not found"),
+        ("stages/other-task.safetensors", "task: 'dial-turn-v3' vs"),
+    ):
         wrong = ["--set", "distill.endpoint_weight=1.0", "--set", f"distill.endpoint_observations={bad}"]
         assert main(["distill", RECIPE, *args, "--out", "stages/bad", *wrong, "--quiet"]) == 2
         assert message in capsys.readouterr().err
     assert not Path("stages/bad/policy.safetensors").exists()
+    # A --record-inputs path that cannot be written is refused before the rollouts, and eval.json is kept.
+    before = Path("stages/teacher/eval.json").read_bytes()
+    assert main(["eval", "stages/teacher", "--episodes", "1", "--seed", "2000001", "--record-inputs", "stages"]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    assert Path("stages/teacher/eval.json").read_bytes() == before
+
+
+def test_recorded_plan_inputs_are_part_of_the_distill_key(tmp_path: Path) -> None:
+    inputs = tmp_path / "inputs.safetensors"
+    overrides = ["distill.endpoint_weight=1.0", f"distill.endpoint_observations={inputs}"]
+    recipe = load_recipe(RECIPE, overrides)
+    rows = [{"obs": np.zeros((2, 39)), "y0": np.zeros(4), "dy0": np.zeros(4)}]
+    save_plan_inputs(inputs, rows, {})
+    first = stage_keys(recipe)
+    save_plan_inputs(inputs, rows * 2, {})  # re-recorded at the same path
+    second = stage_keys(recipe)
+    assert first["distill"] != second["distill"] and first["train-teacher"] == second["train-teacher"]
 
 
 def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(

@@ -443,21 +443,33 @@ class ConsistencyDistillationTask:
         return float(torch.sqrt(((pos - batch["traj"]) ** 2).mean()))
 
 
-def _endpoint_pool(recipe: Recipe, teacher_meta: dict[str, Any], normalizer: Normalizer) -> dict[str, torch.Tensor]:
-    """``distill.endpoint_observations`` read, checked against the teacher and normalized like its windows."""
+def _endpoint_pool(
+    recipe: Recipe, teacher_meta: dict[str, Any], normalizer: Normalizer
+) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """``distill.endpoint_observations`` read, checked against the teacher and normalized like its windows; also
+    what the student's metadata records of the file (its hash, and its episode seeds, which are training seeds now)."""
+    from fodmp_cli.artifacts import file_sha256
     from fodmp_cli.data.plan_inputs import load_plan_inputs
 
     model = teacher_meta["model"]
     path = recipe.path(str(recipe.distill.endpoint_observations))
     raw, meta = load_plan_inputs(path, int(model["obs_steps"]), int(model["obs_dim"]), int(model["dof"]))
-    recorded_env = (meta.get("env") or {}).get("name")
-    if recorded_env != recipe.env.name:
-        raise UserError(f"{path}: plan inputs recorded in env {recorded_env!r}, the recipe names {recipe.env.name!r}")
-    return {
+    recorded, wanted = meta.get("env") or {}, teacher_meta["env"]
+    if recorded.get("name") != wanted["name"]:
+        where = recorded.get("name")
+        raise UserError(f"{path}: plan inputs recorded in env {where!r}, the teacher's is {wanted['name']!r}")
+    config, wanted_config = recorded.get("config") or {}, wanted.get("config") or {}
+    differing = sorted(k for k in set(config) | set(wanted_config) if config.get(k) != wanted_config.get(k))
+    if differing:
+        shown = ", ".join(f"{k}: {config.get(k)!r} vs {wanted_config.get(k)!r}" for k in differing[:4])
+        raise UserError(f"{path}: plan inputs recorded in another {wanted['name']} setup than the teacher's ({shown})")
+    pool = {
         "obs": normalizer.normalize("obs", raw["obs"]),
         "y0": normalizer.normalize("traj", raw["y0"]),
         "dy0": normalizer.scale_rate("traj", raw["dy0"]),
     }
+    seeds = [int(x) for x in meta.get("seeds", [])]
+    return pool, {"path": str(path), "sha256": file_sha256(path), "rows": len(pool["obs"]), "seeds": seeds}
 
 
 def _noise_name(cfg: DistillSection) -> str:
@@ -508,7 +520,7 @@ def distill(
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
     settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
-    pool = _endpoint_pool(recipe, teacher_meta, normalizer) if cfg.endpoint_observations else None
+    pool, pool_info = _endpoint_pool(recipe, teacher_meta, normalizer) if cfg.endpoint_observations else (None, None)
     task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg, teacher_meta["sampler"], pool)
     run_dir = out or recipe.path(cfg.run_dir)
     try:
@@ -543,7 +555,9 @@ def distill(
         sampler,
         {
             "dataset_sha256": data.dataset_sha256,
-            "dataset_seeds": data.dataset_seeds,
+            # Recorded plan inputs are training data too: their episodes' seeds join the ones eval refuses.
+            "dataset_seeds": data.dataset_seeds + (pool_info["seeds"] if pool_info else []),
+            "endpoint_observations": pool_info,
             "eval_defaults": recipe.eval.model_dump(),
             "train_steps": result.steps,
             "distill": distill_settings,

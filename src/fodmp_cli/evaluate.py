@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import os
 import time
 import warnings
 from pathlib import Path
@@ -181,6 +182,8 @@ def evaluate(
     overlap = sorted(set(seeds) & set(meta.get("dataset_seeds", [])))
     if overlap:
         raise UserError(f"eval seeds overlap the training episodes' seeds (e.g. {overlap[:3]}); choose another --seed")
+    if record_inputs is not None:
+        _check_writable(record_inputs)
     started = time.time()
     recording = record_inputs is not None
     chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
@@ -200,20 +203,33 @@ def evaluate(
                     results.extend(part)
                     bar.advance(len(part), status=f"success {sum(r['success'] for r in results)}/{len(results)}")
     results.sort(key=lambda r: r["seed"])
-    if record_inputs is not None:
-        rows = [row for r in results for row in r.pop("plan_inputs")]
-        env_meta = {"name": meta["env"]["name"], "config": meta["env"]["config"]}
-        info = {"env": env_meta, "policy": str(policy_path), "seeds": [r["seed"] for r in results]}
-        save_plan_inputs(record_inputs, rows, info)
+    rows = [row for r in results for row in r.pop("plan_inputs", [])]
     report = summarize(meta, results, policy_path, time.time() - started, sampler_override=sampler_steps)
     default_name = "eval.json" if sampler_steps is None else f"eval-steps{sampler_steps}.json"
     out_path = out if out is not None else (target / default_name if target.is_dir() else None)
     if out_path is not None:
         atomic_write_json(out_path, report)
         report["written_to"] = str(out_path)
-    if record_inputs is not None:
+    if record_inputs is not None:  # after the report, so a failure here never costs the rollouts' report
+        env_meta = {"name": meta["env"]["name"], "config": meta["env"]["config"]}
+        info = {"env": env_meta, "policy": str(policy_path), "seeds": [r["seed"] for r in results]}
+        try:
+            save_plan_inputs(record_inputs, rows, info)
+        except OSError as exc:
+            raise UserError(f"{record_inputs}: cannot write the plan inputs ({exc})") from None
         report["plan_inputs_written_to"] = str(record_inputs)
     return report
+
+
+def _check_writable(path: Path) -> None:
+    """Refuse, before any rollout, a ``--record-inputs`` path that could not be written at the end."""
+    if path.is_dir():
+        raise UserError(f"{path}: is a directory; --record-inputs takes a file path")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not os.access(parent, os.W_OK):
+        raise UserError(f"{path}: cannot write there ({parent} is not writable)")
 
 
 def summarize(

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from fodmp_cli.artifacts import atomic_write_json
+from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import Recipe
 
@@ -33,10 +33,20 @@ STAGE_SECTIONS: dict[str, list[str]] = {
 EVAL_SECTIONS = ["eval"]
 
 
+def _input_files_digest(recipe: Recipe, stage: str) -> str:
+    """Files a stage reads besides the recipe and earlier stages: distill's recorded plan inputs, by content, so
+    re-recording them at the same path re-runs distill (a missing file leaves the key alone; distill refuses it)."""
+    inputs = recipe.distill.endpoint_observations if stage == "distill" else None
+    if not inputs or not recipe.path(inputs).is_file():
+        return ""
+    return file_sha256(recipe.path(inputs))
+
+
 def stage_keys(recipe: Recipe) -> dict[str, str]:
     keys, previous = {}, ""
     for stage, sections in STAGE_SECTIONS.items():
-        previous = hashlib.sha256((previous + recipe.section_digest(sections)).encode()).hexdigest()
+        digest = recipe.section_digest(sections) + _input_files_digest(recipe, stage)
+        previous = hashlib.sha256((previous + digest).encode()).hexdigest()
         keys[stage] = previous
     return keys
 

@@ -51,12 +51,16 @@ def load_plan_inputs(path: Path, obs_steps: int, obs_dim: int, dof: int) -> tupl
         meta = json.loads(raw) if raw is not None else {}
     except json.JSONDecodeError:
         meta = {}
-    if meta.get("kind") != KIND:
+    if not isinstance(meta, dict) or meta.get("kind") != KIND:
         raise UserError(f"{path}: not a plan-inputs file (written by `fodmp eval --record-inputs`)")
     missing = [name for name in FIELDS if name not in tensors]
     if missing:
         raise UserError(f"{path}: plan-inputs file lacks {missing}")
+    if tensors["obs"].ndim != 3:
+        raise UserError(f"{path}: obs is {list(tensors['obs'].shape)}, expected [rows, {obs_steps}, {obs_dim}]")
     rows = tensors["obs"].shape[0]
+    if rows == 0:
+        raise UserError(f"{path}: plan-inputs file has no rows")
     expected = {"obs": (rows, obs_steps, obs_dim), "y0": (rows, dof), "dy0": (rows, dof)}
     for name, shape in expected.items():
         if tuple(tensors[name].shape) != shape:
