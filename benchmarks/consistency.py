@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from fodmp_cli.diffusion import geometric_sigmas
+from fodmp_cli.diffusion import sampler_sigmas
 from fodmp_cli.distill import decoder_noise_basis, projected_parameter_noise
 from fodmp_cli.evaluate import resolve_policy_path
 from fodmp_cli.policy import Policy
@@ -54,7 +54,7 @@ class Windows:
 def teacher_plan(teacher: Policy, w: Windows, noise: torch.Tensor, steps: int) -> torch.Tensor:
     """The teacher's plan from the given unit trajectory noise (its own sampler, ``steps`` levels)."""
     model, s = teacher.model, teacher.sampler
-    sigmas = geometric_sigmas(float(s["sigma_max"]), float(s["sigma_min"]), steps).float()
+    sigmas = sampler_sigmas(s, steps)
     with torch.inference_mode():
         params = model.sample(w.obs, w.y0, w.dy0, sigmas, s["solver"], noise=noise)
         return model.decode(params, w.y0, w.dy0)[0]

@@ -54,6 +54,18 @@ def model_meta(variant: str = "trajectory", parametrization: str = "teacher_init
     }
 
 
+class Recording(torch.nn.Module):
+    """Wraps a student the way DDP does (``.module``) and keeps each call's ``(inp, obs, y0, dy0, sigma)``."""
+
+    def __init__(self, student: torch.nn.Module, calls: list) -> None:
+        super().__init__()
+        self.module, self.calls = student, calls
+
+    def forward(self, inp, obs, y0, dy0, sigma):
+        self.calls.append(tuple(t.detach().clone() for t in (inp, obs, y0, dy0, sigma)))
+        return self.module(inp, obs, y0, dy0, sigma)
+
+
 @pytest.mark.parametrize("parametrization", ["teacher_init", "song"])
 @pytest.mark.parametrize("decoder", ["prodmp", "chunk"])
 def test_student_is_the_identity_at_sigma_min(parametrization: str, decoder: str) -> None:
@@ -145,20 +157,10 @@ def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_
     cfg = DistillSection(variant="paper", grid_size=4, paper_top_input=top_input)
     windows = bimodal_windows(64, torch.Generator().manual_seed(0))
     task = ConsistencyDistillationTask(windows, None, teacher, cfg)
-    seen: list[tuple[torch.Tensor, torch.Tensor]] = []
-
-    class Recording(torch.nn.Module):  # wraps the student the way DDP does (``.module``)
-        def __init__(self) -> None:
-            super().__init__()
-            self.module = student
-
-        def forward(self, inp, obs, y0, dy0, sigma):
-            seen.append((inp.detach().clone(), sigma.clone()))
-            return self.module(inp, obs, y0, dy0, sigma)
-
+    seen: list[tuple[torch.Tensor, ...]] = []
     batch = task.sample_batch(torch.Generator().manual_seed(1), 256, torch.device("cpu"))
-    task._consistency_loss(Recording(), student, batch, torch.Generator().manual_seed(2))
-    inp, top = seen[0][0], seen[0][1] == cfg.sigma_max
+    task._consistency_loss(Recording(student, seen), student, batch, torch.Generator().manual_seed(2))
+    inp, top = seen[0][0], seen[0][4] == cfg.sigma_max
     assert 0 < int(top.sum()) < 256
     # The teacher's estimate of one noisy trajectory is the same function everywhere below the top level ...
     estimate_std = float(inp[~top].std())
@@ -408,21 +410,11 @@ def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(
     sampler = {"solver": "euler", "steps": 6, "sigma_min": 0.05, "sigma_max": 5.0}
     windows = bimodal_windows(64, torch.Generator().manual_seed(0))
     task = ConsistencyDistillationTask(windows, None, teacher, cfg, sampler)
-    calls: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
-
-    class Recording(torch.nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.module = student
-
-        def forward(self, inp, obs, y0, dy0, sigma):
-            calls.append((inp.detach().clone(), sigma.clone(), obs.clone()))
-            return self.module(inp, obs, y0, dy0, sigma)
-
+    calls: list[tuple[torch.Tensor, ...]] = []
     batch = task.sample_batch(torch.Generator().manual_seed(1), 32, torch.device("cpu"))
-    loss, metrics = task._consistency_loss(Recording(), student, batch, torch.Generator().manual_seed(2))
+    loss, metrics = task._consistency_loss(Recording(student, calls), student, batch, torch.Generator().manual_seed(2))
     assert len(calls) == 1  # both terms in one forward: DDP all-reduces once per step
-    inp, sigma, seen_obs = calls[0]
+    inp, seen_obs, _, _, sigma = calls[0]
     assert inp.shape[0] == 64 and bool((sigma[32:] == cfg.sigma_max).all())
     # Replay the loss's draws: levels, tau's noise, then the endpoint noise z.
     replay = torch.Generator().manual_seed(2)
@@ -465,19 +457,9 @@ def test_endpoint_term_draws_its_states_from_recorded_plan_inputs() -> None:
         row = int((pool["obs"].view(-1) == batch["endpoint_obs"][i].view(-1)).nonzero())
         assert torch.equal(batch["endpoint_y0"][i], pool["y0"][row])
         assert torch.equal(batch["endpoint_dy0"][i], pool["dy0"][row])
-    seen: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
-
-    class Recording(torch.nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.module = student
-
-        def forward(self, inp, obs, y0, dy0, sigma):
-            seen.append((obs.clone(), y0.clone(), dy0.clone()))
-            return self.module(inp, obs, y0, dy0, sigma)
-
-    task._consistency_loss(Recording(), student, batch, torch.Generator().manual_seed(2))
-    obs, y0, dy0 = seen[0]
+    seen: list[tuple[torch.Tensor, ...]] = []
+    task._consistency_loss(Recording(student, seen), student, batch, torch.Generator().manual_seed(2))
+    _, obs, y0, dy0, _ = seen[0]
     torch.testing.assert_close(obs[:16], batch["obs"])  # the consistency half keeps the demonstrations' states
     torch.testing.assert_close(obs[16:], batch["endpoint_obs"])
     torch.testing.assert_close(y0[16:], batch["endpoint_y0"])

@@ -7,9 +7,9 @@ Conventions (Karras et al. / EDM, variance exploding): ``x_sigma = x_0 + sigma *
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 
@@ -21,6 +21,13 @@ def geometric_sigmas(sigma_max: float, sigma_min: float, steps: int) -> torch.Te
     """MPD's inference schedule: ``exp(linspace(log sigma_max, log sigma_min, steps))`` then 0."""
     sig = torch.exp(torch.linspace(math.log(sigma_max), math.log(sigma_min), steps, dtype=torch.float64))
     return torch.cat([sig, sig.new_zeros(1)])
+
+
+def sampler_sigmas(sampler: Mapping[str, Any], steps: int | None = None) -> torch.Tensor:
+    """A teacher's sampling levels (float32, then 0) from the sampler settings in its policy file; ``steps``
+    overrides the recorded step count."""
+    count = int(sampler["steps"]) if steps is None else steps
+    return geometric_sigmas(float(sampler["sigma_max"]), float(sampler["sigma_min"]), count).float()
 
 
 def karras_sigmas(sigma_max: float, sigma_min: float, steps: int, rho: float = 7.0) -> torch.Tensor:

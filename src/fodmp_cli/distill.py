@@ -39,7 +39,7 @@ from fodmp_cli.api import Decoder
 from fodmp_cli.artifacts import atomic_write_json, load_policy_tensors, manifest, read_policy_metadata, save_policy
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.denoiser import TrajectoryDenoiser, build_denoiser
-from fodmp_cli.diffusion import Level, Preconditioning, geometric_sigmas, karras_sigmas, ode_step
+from fodmp_cli.diffusion import Level, Preconditioning, karras_sigmas, ode_step, sampler_sigmas
 from fodmp_cli.errors import UserError
 from fodmp_cli.nets import NetShapes
 from fodmp_cli.recipe import DistillSection, Recipe
@@ -288,6 +288,7 @@ class ConsistencyDistillationTask:
         self.grid = torch.flip(karras_sigmas(cfg.sigma_max, cfg.sigma_min, cfg.grid_size, cfg.rho), [0])  # ascending
         # endpoint_weight: the teacher's own sampler (levels and solver, from its policy file) makes the plans.
         self.teacher_sampler = teacher_sampler
+        self.teacher_sigmas = sampler_sigmas(teacher_sampler) if teacher_sampler is not None else None
         # endpoint_observations: normalized obs/y0/dy0 the endpoint term draws from instead of the batch's.
         self.endpoint_pool = endpoint_pool
         if cfg.endpoint_weight > 0 and teacher_sampler is None:
@@ -327,10 +328,9 @@ class ConsistencyDistillationTask:
 
     def _teacher_plan(self, batch: dict[str, torch.Tensor], noise: torch.Tensor) -> torch.Tensor:
         """The frozen teacher's plan (positions) from unit trajectory noise, with its own multi-step sampler."""
-        s = self.teacher_sampler
-        assert s is not None
-        sigmas = geometric_sigmas(float(s["sigma_max"]), float(s["sigma_min"]), int(s["steps"])).float()
-        params = self.teacher.sample(batch["obs"], batch["y0"], batch["dy0"], sigmas, s["solver"], noise=noise)
+        assert self.teacher_sampler is not None and self.teacher_sigmas is not None
+        solver = self.teacher_sampler["solver"]
+        params = self.teacher.sample(batch["obs"], batch["y0"], batch["dy0"], self.teacher_sigmas, solver, noise=noise)
         return self.teacher.decode(params, batch["y0"], batch["dy0"])[0]
 
     def _top_input(
@@ -349,19 +349,19 @@ class ConsistencyDistillationTask:
     ) -> torch.Tensor:
         """Per-sample distance between two parameter batches, in the recipe's space."""
         if self.cfg.distance_space == "trajectory":
-            diff = student.decode(pred, y0, dy0)[0] - student.decode(target, y0, dy0)[0]
-        else:
-            diff = pred - target
-        return pseudo_huber(diff) if self.cfg.distance == "pseudo_huber" else (diff.reshape(len(diff), -1) ** 2).mean(1)
+            return self._per_sample(student.decode(pred, y0, dy0)[0] - student.decode(target, y0, dy0)[0])
+        return self._per_sample(pred - target)
 
     def _plan_distance(
         self, student: ConsistencyStudent, pred: torch.Tensor, plan: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
     ) -> torch.Tensor:
         """Per-sample distance of predicted parameters to a teacher plan given as positions."""
         if self.cfg.distance_space == "trajectory":
-            diff = student.decode(pred, y0, dy0)[0] - plan
-        else:
-            diff = pred - self.teacher.decoder.fit(plan, y0, dy0)
+            return self._per_sample(student.decode(pred, y0, dy0)[0] - plan)
+        return self._per_sample(pred - self.teacher.decoder.fit(plan, y0, dy0))
+
+    def _per_sample(self, diff: torch.Tensor) -> torch.Tensor:
+        """The recipe's distance of each sample's difference ``diff[B, ...]`` from zero."""
         return pseudo_huber(diff) if self.cfg.distance == "pseudo_huber" else (diff.reshape(len(diff), -1) ** 2).mean(1)
 
     def _consistency_loss(

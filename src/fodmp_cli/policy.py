@@ -167,11 +167,10 @@ class Policy:
         )
 
     def _teacher_sigmas(self) -> torch.Tensor:
-        from fodmp_cli.diffusion import geometric_sigmas
+        from fodmp_cli.diffusion import sampler_sigmas
 
         if not hasattr(self, "_sigmas"):
-            s = self.sampler
-            self._sigmas = geometric_sigmas(float(s["sigma_max"]), float(s["sigma_min"]), int(s["steps"])).float()
+            self._sigmas = sampler_sigmas(self.sampler)
         return self._sigmas
 
     def _check(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> None:
