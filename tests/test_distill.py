@@ -19,7 +19,7 @@ from fodmp_cli.distill import (
     pseudo_huber,
     student_model_meta,
 )
-from fodmp_cli.recipe import DistillSection
+from fodmp_cli.recipe import DistillSection, NetworkSection
 from fodmp_cli.train import TrainSettings, train
 
 STEPS = 8
@@ -239,17 +239,19 @@ def end_statistics(end: torch.Tensor) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize(
-    ("variant", "top_input", "endpoint_weight"),
+    ("variant", "top_input", "endpoint_weight", "own_width"),
     [
-        ("trajectory", None, 0.0),
-        ("paper", "teacher_estimate", 0.0),
-        ("paper", "inference_noise", 0.0),
-        ("paper", "noise_projection", 0.0),
-        ("paper", "noise_projection", 1.0),
+        ("trajectory", None, 0.0, None),
+        ("paper", "teacher_estimate", 0.0, None),
+        ("paper", "inference_noise", 0.0, None),
+        ("paper", "noise_projection", 0.0, None),
+        ("paper", "noise_projection", 1.0, None),
+        # distill.network: a half-width student of its own, from a fresh initialisation instead of the teacher's.
+        ("paper", "noise_projection", 1.0, 32),
     ],
 )
 def test_one_step_student_matches_teacher_distribution(
-    tmp_path: Path, variant: str, top_input: str | None, endpoint_weight: float
+    tmp_path: Path, variant: str, top_input: str | None, endpoint_weight: float, own_width: int | None
 ) -> None:
     gen = torch.Generator().manual_seed(0)
     windows = bimodal_windows(512, gen)
@@ -277,8 +279,13 @@ def test_one_step_student_matches_teacher_distribution(
     )
     meta = model_meta(variant)
     meta["student"]["top_noise_projection"] = top_input == "noise_projection"
-    student = build_student(meta)
-    student.net.load_state_dict(teacher.net.state_dict())
+    if own_width is None:
+        student = build_student(meta)
+        student.net.load_state_dict(teacher.net.state_dict())
+    else:
+        meta["network"] = {**meta["network"], "width": own_width}
+        student = build_student(meta)
+        assert student.net.inp.weight.shape[0] == own_width
     # variant paper starts from the paper's theta_T ~ N(0, I); variant trajectory from N(0, sigma_max^2 I) trajectories
     sampler = {"steps": 1, "grid_size": 10, "noise": "trajectory" if variant == "trajectory" else "standard_normal"}
 
@@ -286,14 +293,16 @@ def test_one_step_student_matches_teacher_distribution(
         p = model.plan_params(obs, zeros, zeros, sampler, torch.Generator().manual_seed(2))
         return model.decode(p, zeros, zeros)[0][:, -1, 0]
 
-    # Untrained (teacher-initialised) student: one step from sigma_max collapses towards the mean.
+    # Untrained student: one step from sigma_max collapses towards the mean (teacher-initialised), or near 0 (fresh).
     frac0, err0 = end_statistics(student_end(student.eval()))
     assert err0 > 0.4, (frac0, err0)
 
     teacher_sampler = {"solver": "euler", "steps": 10, "sigma_min": 0.05, "sigma_max": 5.0}
     task = ConsistencyDistillationTask(windows, None, teacher, cfg, teacher_sampler)
+    # A fresh network learns the teacher's map from scratch: twice the steps, at a higher rate.
+    student_steps, student_lr = (400, 1e-3) if own_width is None else (800, 3e-3)
     trained = train(
-        student.train(), task, settings(400, 1e-3, {"target": 0.95}), tmp_path / "student", quiet=True
+        student.train(), task, settings(student_steps, student_lr, {"target": 0.95}), tmp_path / "student", quiet=True
     ).ema.eval()
     frac1, err1 = end_statistics(student_end(trained))
     if top_input == "noise_projection":
@@ -336,6 +345,24 @@ def test_noise_projection_student_stores_its_basis_and_round_trips() -> None:
         student_model_meta(model_meta("paper"), DistillSection(paper_top_input="inference_noise"), 0.5)
     )
     assert plain.top_noise_basis is None and "top_noise_basis" not in plain.state_dict()
+
+
+def test_a_student_network_of_its_own_is_recorded_beside_the_teachers() -> None:
+    """distill.network: the student's file records its own network, and a carried teacher keeps the teacher's."""
+    teacher_model = {k: v for k, v in model_meta("paper").items() if k != "student"}
+    own = NetworkSection(width=32, depth=1, sigma_embedding=16)
+    cfg = DistillSection(network=own, paper_inference_noise="teacher_estimate")
+    meta = student_model_meta(teacher_model, cfg, 0.5)
+    assert meta["network"] == own.model_dump() and meta["student"]["teacher_network"] == teacher_model["network"]
+    assert meta["student"]["own_network"] is True
+    student = build_student(meta)
+    assert student.net.inp.weight.shape[0] == 32 and len(student.net.blocks) == 1
+    assert student.teacher_net is not None and student.teacher_net.inp.weight.shape[0] == 64
+    # Without distill.network the student is the teacher's network; files from before it have no teacher_network.
+    same = student_model_meta(teacher_model, DistillSection(paper_inference_noise="teacher_estimate"), 0.5)
+    assert same["network"] == teacher_model["network"] and same["student"]["own_network"] is False
+    del same["student"]["teacher_network"]
+    assert build_student(same).teacher_net.inp.weight.shape[0] == 64
 
 
 @pytest.mark.parametrize("decoder", ["prodmp", "bspline", "chunk"])

@@ -7,12 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from conftest import REPO
 from fodmp_cli.artifacts import read_policy_metadata
 from fodmp_cli.cli import main
 from fodmp_cli.data.plan_inputs import load_plan_inputs, save_plan_inputs
+from fodmp_cli.distill import _initialise_from, build_student, student_model_meta
 from fodmp_cli.pipeline import _stamp_path, stage_keys
+from fodmp_cli.policy import Policy
 from fodmp_cli.recipe import load_recipe
 
 RECIPE = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
@@ -119,6 +122,53 @@ def test_recorded_plan_inputs_feed_the_endpoint_term(
     assert main(["eval", "stages/teacher", "--episodes", "1", "--seed", "2000001", "--record-inputs", "stages"]) == 2
     assert "is a directory" in capsys.readouterr().err
     assert Path("stages/teacher/eval.json").read_bytes() == before
+
+
+def test_a_student_with_a_network_of_its_own(
+    workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`distill.network`: a smaller student, freshly initialised, that eval and the policy file take unchanged."""
+    monkeypatch.chdir(workdir)
+    args = ["--teacher", "stages/teacher", "--data", "stages/data.zarr", "--steps", "4"]
+    small = ["--set", "distill.network.width=32", "--set", "distill.network.depth=1"]
+    assert cli_json(capsys, "distill", RECIPE, *args, "--out", "stages/student-small", *small)["steps"] == 4
+    meta = read_policy_metadata(Path("stages/student-small/policy.safetensors"))
+    teacher_meta = read_policy_metadata(Path("stages/teacher/policy.safetensors"))
+    assert meta["model"]["network"]["width"] == 32 and meta["model"]["network"]["depth"] == 1
+    assert meta["model"]["student"]["teacher_network"] == teacher_meta["model"]["network"]
+    assert meta["distill"]["network"]["width"] == 32
+    policy = Policy.from_file(Path("stages/student-small/policy.safetensors"))
+    assert policy.model.net.inp.weight.shape[0] == 32
+    report = cli_json(capsys, "eval", "stages/student-small", "--episodes", "1")
+    assert report["network_calls_per_plan"] == 1 and report["episodes"] == 1
+    # A network the recipe cannot build is refused by name before any training.
+    bad = ["--set", "distill.network.width=2"]
+    assert main(["distill", RECIPE, *args, "--out", "stages/student-bad", *bad, "--quiet"]) == 2
+    assert "distill.network.width" in capsys.readouterr().err
+    assert not Path("stages/student-bad").exists()
+
+    # distill.init_from: a teacher of the student's shape, trained on the same data, initialises it.
+    small_teacher = ["--set", "teacher.network.width=32", "--set", "teacher.network.depth=1"]
+    data = ["--data", "stages/data.zarr", "--out", "stages/teacher-small"]
+    cli_json(capsys, "train-teacher", RECIPE, *data, *small_teacher, "--set", "teacher.steps=5")
+    init = ["--set", "distill.init_from=stages/teacher-small"]
+    cli_json(capsys, "distill", RECIPE, *args, "--out", "stages/student-init", *small, *init)
+    recorded = read_policy_metadata(Path("stages/student-init/policy.safetensors"))["init_from"]
+    assert recorded["path"] == "stages/teacher-small/policy.safetensors" and len(recorded["sha256"]) == 64
+    recipe = load_recipe(RECIPE, ["distill.network.width=32", "distill.network.depth=1"])
+    student_meta = student_model_meta(teacher_meta["model"], recipe.distill, 0.5)
+    student = build_student(student_meta)
+    teacher_policy = Policy.from_file(Path("stages/teacher/policy.safetensors"))
+    _initialise_from(student, Path("stages/teacher-small"), student_meta, teacher_policy.normalizer)
+    small_policy = Policy.from_file(Path("stages/teacher-small/policy.safetensors"))
+    for name, value in small_policy.model.net.state_dict().items():
+        torch.testing.assert_close(student.net.state_dict()[name], value, rtol=0, atol=0)
+    # ... refused by name where its weights would mean something else: another network, or another kind of policy.
+    for wrong, message in (("stages/teacher", "network: {"), ("stages/student-small", "is a student policy")):
+        bad = ["--set", f"distill.init_from={wrong}"]
+        assert main(["distill", RECIPE, *args, "--out", "stages/student-bad", *small, *bad, "--quiet"]) == 2
+        assert message in capsys.readouterr().err
+    assert not Path("stages/student-bad/policy.safetensors").exists()
 
 
 def test_recorded_plan_inputs_are_part_of_the_distill_key(tmp_path: Path) -> None:

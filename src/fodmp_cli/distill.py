@@ -200,9 +200,14 @@ class ConsistencyStudent(nn.Module):
 
 
 def student_model_meta(teacher_model: dict[str, Any], cfg: DistillSection, sigma_data: float) -> dict[str, Any]:
+    """The teacher's model block with the student's settings; ``network`` is the student's own where
+    ``distill.network`` names one, and ``student.teacher_network`` the teacher's (for a carried teacher)."""
     return {
         **teacher_model,
+        "network": cfg.network.model_dump() if cfg.network is not None else teacher_model["network"],
         "student": {
+            "teacher_network": teacher_model["network"],
+            "own_network": cfg.network is not None,
             "variant": cfg.variant,
             "parametrization": cfg.parametrization,
             "sigma_min": cfg.sigma_min,
@@ -217,6 +222,11 @@ def student_model_meta(teacher_model: dict[str, Any], cfg: DistillSection, sigma
 def build_student(model_meta: dict[str, Any]) -> ConsistencyStudent:
     teacher_like = build_denoiser(model_meta)
     s = model_meta["student"]
+    teacher_net = None
+    if s.get("carries_teacher"):
+        # Files from before distill.network have no teacher_network: their student's network is the teacher's.
+        teacher_network = s.get("teacher_network", model_meta["network"])
+        teacher_net = build_denoiser({**model_meta, "network": teacher_network}).net
     return ConsistencyStudent(
         teacher_like.net,
         teacher_like.decoder,
@@ -227,7 +237,7 @@ def build_student(model_meta: dict[str, Any]) -> ConsistencyStudent:
         sigma_min=float(s["sigma_min"]),
         sigma_max=float(s["sigma_max"]),
         sigma_data=float(s["sigma_data"]),
-        teacher_net=copy.deepcopy(teacher_like.net) if s.get("carries_teacher") else None,
+        teacher_net=teacher_net,
         top_noise_projection=bool(s.get("top_noise_projection", False)),
     )
 
@@ -472,6 +482,40 @@ def _endpoint_pool(
     return pool, {"path": str(path), "sha256": file_sha256(path), "rows": len(pool["obs"]), "seeds": seeds}
 
 
+#: model fields a ``distill.init_from`` teacher must share with the distilled one: what its weights mean
+_INIT_SHAPE_FIELDS = ("decoder", "grid", "dof", "obs_steps", "obs_dim", "precond")
+
+
+def _initialise_from(
+    student: ConsistencyStudent, target: Path, model_meta: dict[str, Any], normalizer: Normalizer
+) -> dict[str, Any]:
+    """Load ``distill.init_from``'s parameter network into the student's, after checking that its weights mean the
+    same thing: a teacher of the student's network, decoder, horizon and normalized space. Returns what the
+    student's metadata records of it."""
+    from fodmp_cli.artifacts import file_sha256
+    from fodmp_cli.evaluate import resolve_policy_path
+
+    path = resolve_policy_path(target)
+    meta = read_policy_metadata(path)
+    if meta["kind"] != "teacher":
+        raise UserError(f"distill.init_from: {path} is a {meta['kind']} policy; it must be a teacher")
+    model = meta["model"]
+    differing = [k for k in (*_INIT_SHAPE_FIELDS, "network") if model.get(k) != model_meta.get(k)]
+    if differing:
+        shown = "; ".join(f"{k}: {model.get(k)} vs the student's {model_meta.get(k)}" for k in differing[:3])
+        raise UserError(f"distill.init_from: {path} was trained for another model ({shown})")
+    tensors = load_policy_tensors(path)
+    theirs = Normalizer.from_state_tensors(tensors, ["obs", "traj"]).state_tensors()
+    if any(not torch.equal(v, theirs[k]) for k, v in normalizer.state_tensors().items()):
+        raise UserError(
+            f"distill.init_from: {path} was trained with other normalization statistics than the distilled teacher "
+            "(another dataset?): its weights would read other numbers"
+        )
+    prefix = "model.net."
+    student.net.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
+    return {"path": str(path), "sha256": file_sha256(path)}
+
+
 def _noise_name(cfg: DistillSection) -> str:
     if cfg.variant == "trajectory":
         return "trajectory"
@@ -515,8 +559,15 @@ def distill(
             f"{teacher_meta['model']['obs_dim']}"
         )
     model_meta = student_model_meta(teacher_meta["model"], cfg, float(teacher_meta["model"]["precond"]["sigma_data"]))
+    # The student starts from the teacher's weights; a network of its own from distill.init_from's, or a seeded
+    # fresh initialisation.
+    torch.manual_seed(recipe.seed)
     student = build_student(model_meta)
-    student.net.load_state_dict(teacher.net.state_dict())
+    init_info = None
+    if cfg.init_from:
+        init_info = _initialise_from(student, recipe.path(cfg.init_from), model_meta, normalizer)
+    elif cfg.network is None:
+        student.net.load_state_dict(teacher.net.state_dict())
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
     settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
@@ -558,6 +609,7 @@ def distill(
             # Recorded plan inputs are training data too: their episodes' seeds join the ones eval refuses.
             "dataset_seeds": data.dataset_seeds + (pool_info["seeds"] if pool_info else []),
             "endpoint_observations": pool_info,
+            "init_from": init_info,
             "eval_defaults": recipe.eval.model_dump(),
             "train_steps": result.steps,
             "distill": distill_settings,

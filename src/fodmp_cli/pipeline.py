@@ -34,12 +34,18 @@ EVAL_SECTIONS = ["eval"]
 
 
 def _input_files_digest(recipe: Recipe, stage: str) -> str:
-    """Files a stage reads besides the recipe and earlier stages: distill's recorded plan inputs, by content, so
-    re-recording them at the same path re-runs distill (a missing file leaves the key alone; distill refuses it)."""
-    inputs = recipe.distill.endpoint_observations if stage == "distill" else None
-    if not inputs or not recipe.path(inputs).is_file():
+    """Files a stage reads besides the recipe and earlier stages: distill's recorded plan inputs and initialising
+    teacher, by content, so re-making them at the same path re-runs distill (a missing file leaves the key alone;
+    distill refuses it)."""
+    if stage != "distill":
         return ""
-    return file_sha256(recipe.path(inputs))
+    digests = []
+    for name in (recipe.distill.endpoint_observations, recipe.distill.init_from):
+        path = recipe.path(name) if name else None
+        if path is not None and path.is_dir():
+            path = path / "policy.safetensors"
+        digests.append(file_sha256(path) if path is not None and path.is_file() else "")
+    return "".join(digests)
 
 
 def stage_keys(recipe: Recipe) -> dict[str, str]:

@@ -191,6 +191,21 @@ class DistillSection(Section):
         "the student taught, at states its closed-loop control reaches. None (default): the batch's",
     )
     inference_steps: int = Field(1, ge=1, le=3)
+    network: NetworkSection | None = Field(
+        None,
+        description="the student's own network, trained from a fresh initialisation (seeded by the recipe's seed) "
+        "instead of from the teacher's weights: a smaller student plans faster, since at batch 1 a forward is the time "
+        "to stream its weights from memory (README, Latency). None (default): the teacher's network and weights, as "
+        "Algorithm 1 initialises the student",
+    )
+    init_from: str | None = Field(
+        None,
+        description="a teacher run (or policy file) whose parameter network initialises the student instead: with "
+        "`network`, a denoiser of that shape trained on the same data (`fodmp train-teacher RECIPE --set "
+        "teacher.network.width=256 --out ...`) gives the smaller student the head start a fresh initialisation lacks, "
+        "while the distilled teacher stays the recipe's. None (default): the distilled teacher's weights, or a fresh "
+        "initialisation where `network` is set",
+    )
 
     @model_validator(mode="after")
     def _grid(self) -> DistillSection:
