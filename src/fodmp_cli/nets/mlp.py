@@ -3,11 +3,13 @@
 At batch 1 a forward is a chain of small kernels, so planning latency is as much the number of kernel
 launches as the flops: while planning (inference mode) the noise-conditioning half of the network is
 evaluated once per noise level and folded into the LayerNorm affine of each block (see
-:meth:`ResidualMLP.noise_conditioning`), which leaves one LayerNorm, two Linears, a GELU and an add per block.
+:meth:`ResidualMLP.noise_conditioning`), which leaves one LayerNorm, two Linears, a GELU and an add per block,
+called as functions on cached tensors.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import torch
@@ -41,16 +43,32 @@ class _FiLMBlock(nn.Module):
         scale, shift = film.chunk(2, dim=-1)
         return self.norm.weight * (1 + scale), self.norm.bias * (1 + scale) + shift
 
-    def forward_folded(self, h: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-        """Inference-time :meth:`forward` with the FiLM folded into the LayerNorm: ``weight/bias`` are ``[W]``
-        (one noise level for the whole batch, one fused kernel) or ``[B, W]``. Functional calls, no dropout:
-        at batch 1 each module call's Python overhead is a sizeable part of a 512-wide layer's time."""
-        if weight.ndim == 1:
-            normed = F.layer_norm(h, self.norm.normalized_shape, weight, bias, self.norm.eps)
-        else:
-            normed = torch.addcmul(bias, F.layer_norm(h, self.norm.normalized_shape, eps=self.norm.eps), weight)
-        first, last = self.ff[0], self.ff[3]
-        return h + F.linear(F.gelu(F.linear(normed, first.weight, first.bias)), last.weight, last.bias)
+
+@dataclass
+class _PlanningWeights:
+    """A planning forward's weights at one set of noise levels: the FiLM folded into each block's LayerNorm affine,
+    ``(ln_weight, ln_bias, ff1_weight, ff1_bias, ff2_weight, ff2_bias)`` per block; the affine is ``[W]`` (one
+    level for the whole batch, one fused LayerNorm kernel) or ``[B, W]``."""
+
+    inp: tuple[torch.Tensor, torch.Tensor]
+    blocks: list[tuple[torch.Tensor, ...]]
+    out_norm: tuple[torch.Tensor, torch.Tensor]
+    head: tuple[torch.Tensor, torch.Tensor]
+    width: tuple[int, ...]
+    eps: float
+
+    def forward(self, flat: torch.Tensor) -> torch.Tensor:
+        """The network on its flattened input, in functional calls: at batch 1 each module call's Python overhead
+        is a sizeable part of a 512-wide layer's time. No dropout (inference only)."""
+        width, eps = self.width, self.eps
+        h = F.linear(flat, *self.inp)
+        for ln_weight, ln_bias, w1, b1, w2, b2 in self.blocks:
+            if ln_weight.ndim == 1:
+                normed = F.layer_norm(h, width, ln_weight, ln_bias, eps)
+            else:
+                normed = torch.addcmul(ln_bias, F.layer_norm(h, width, eps=eps), ln_weight)
+            h = h + F.linear(F.gelu(F.linear(normed, w1, b1)), w2, b2)
+        return F.linear(F.layer_norm(h, width, *self.out_norm, eps), *self.head)
 
 
 class ResidualMLP(nn.Module):
@@ -67,32 +85,46 @@ class ResidualMLP(nn.Module):
         self.head = nn.Linear(width, shapes.num_params)
         nn.init.zeros_(self.head.bias)
         nn.init.normal_(self.head.weight, std=0.02)
-        self._film_cache: dict[tuple, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        self._film_cache: dict[tuple, _PlanningWeights] = {}
 
-    def _conditioning_key(self) -> tuple:
-        """Identity, storage and version of every weight the folded conditioning depends on, looked up afresh:
-        a replaced Parameter (``load_state_dict(assign=True)``, attribute assignment) or an in-place update
-        (optimizer, EMA, ``load_state_dict``) changes the key. Weights made under inference mode carry no
-        version counter; loading into them clears the cache instead (``_load_from_state_dict``)."""
-        params = [*self.sigma.parameters()]
-        for block in self.blocks:
-            params += [block.film.weight, block.film.bias, block.norm.weight, block.norm.bias]
-        return tuple((id(p), p.data_ptr(), -1 if p.is_inference() else p._version) for p in params)
+    def _planning_modules(self) -> list[nn.Module]:
+        """Every module whose weights planning reads, looked up afresh through ``_modules`` (plain dict lookups: a
+        replaced submodule is seen too, without ``nn.Module.__getattr__``'s cost on every plan)."""
+        sigma = self.sigma._modules["mlp"]._modules
+        found = [self._modules["inp"], sigma["0"], sigma["2"]]
+        for block in self.blocks._modules.values():
+            parts, ff = block._modules, block._modules["ff"]._modules
+            found += [parts["norm"], parts["film"], ff["0"], ff["3"]]
+        return [*found, self._modules["out_norm"], self._modules["head"]]
+
+    def _conditioning_key(self, modules: list[nn.Module]) -> tuple:
+        """Identity, storage and version of every weight planning reads: a replaced Parameter
+        (``load_state_dict(assign=True)``, attribute assignment) or an in-place update (optimizer, EMA,
+        ``load_state_dict``) changes the key. Weights made under inference mode carry no version counter; loading
+        into them clears the cache instead (``_load_from_state_dict``)."""
+        params = [p for module in modules for p in module._parameters.values()]
+        try:
+            version = sum(p._version for p in params)  # versions only grow: any in-place update raises the sum
+        except RuntimeError:  # inference tensors have no version counter: the others' versions still count
+            version = tuple(-1 if p.is_inference() else p._version for p in params)
+        return tuple(map(id, params)), tuple(map(torch.Tensor.data_ptr, params)), version
 
     def _load_from_state_dict(self, *args: object, **kwargs: object) -> None:
         self._film_cache.clear()
         super()._load_from_state_dict(*args, **kwargs)  # type: ignore[arg-type]
 
-    def noise_conditioning(self, c_noise: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """Per-block folded LayerNorm ``(weight, bias)`` for noise levels ``c_noise[B]``, cached while planning.
+    def noise_conditioning(self, c_noise: torch.Tensor) -> _PlanningWeights:
+        """The network's weights for planning at noise levels ``c_noise[B]``, cached while planning.
 
         The FiLM layers are half the network's weights but a function of the noise level alone, so planning
-        evaluates them once per level (a one-step student always plans at sigma_max, a teacher at its few).
-        Only under inference mode, never in training or EMA/target evaluation under no_grad; a weight change is a
-        cache miss (see :meth:`_conditioning_key`).
+        evaluates them once per level (a one-step student always plans at sigma_max, a teacher at its few) and
+        folds them into each block's LayerNorm affine. The entry also holds the other weights as plain tensors, so
+        a planning forward is functional calls only. Only under inference mode, never in training or EMA/target
+        evaluation under no_grad; a weight change is a cache miss (see :meth:`_conditioning_key`).
         """
+        modules = self._planning_modules()
         key = (
-            self._conditioning_key(),
+            self._conditioning_key(modules),
             c_noise.shape[0],
             c_noise.dtype,
             c_noise.device,
@@ -104,10 +136,20 @@ class ResidualMLP(nn.Module):
                 self._film_cache.clear()
             emb = self.sigma(c_noise)
             uniform = bool((c_noise == c_noise.reshape(-1)[:1]).all())  # one level for the whole batch
-            cached = []
+            blocks = []
             for block in self.blocks:
                 weight, bias = block.folded_affine(block.film(emb[:1] if uniform else emb))
-                cached.append((weight[0], bias[0]) if uniform else (weight, bias))
+                first, last = block.ff[0], block.ff[3]
+                folded = (weight[0], bias[0]) if uniform else (weight, bias)
+                blocks.append((*folded, first.weight, first.bias, last.weight, last.bias))
+            cached = _PlanningWeights(
+                inp=(self.inp.weight, self.inp.bias),
+                blocks=blocks,
+                out_norm=(self.out_norm.weight, self.out_norm.bias),
+                head=(self.head.weight, self.head.bias),
+                width=self.out_norm.normalized_shape,
+                eps=self.out_norm.eps,  # every LayerNorm here is nn.LayerNorm(width) with the default eps
+            )
             self._film_cache[key] = cached
         return cached
 
@@ -117,14 +159,11 @@ class ResidualMLP(nn.Module):
 
     def forward(self, x: torch.Tensor, obs: torch.Tensor, state: torch.Tensor, c_noise: torch.Tensor) -> torch.Tensor:
         batch = x.shape[0]
-        h = self.inp(torch.cat([x.reshape(batch, -1), obs.reshape(batch, -1), state], dim=-1))
+        flat = torch.cat([x.reshape(batch, -1), obs.reshape(batch, -1), state], dim=-1)
         if self.training or not torch.is_inference_mode_enabled():
+            h = self.inp(flat)
             emb = self.sigma(c_noise)
             for block in self.blocks:
                 h = block(h, block.film(emb))
             return self.head(self.out_norm(h))
-        for block, (weight, bias) in zip(self.blocks, self.noise_conditioning(c_noise), strict=True):
-            h = block.forward_folded(h, weight, bias)
-        norm = self.out_norm
-        h = F.layer_norm(h, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
-        return F.linear(h, self.head.weight, self.head.bias)
+        return self.noise_conditioning(c_noise).forward(flat)
