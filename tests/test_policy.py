@@ -1,11 +1,12 @@
-"""Sampler bookkeeping of policy files: step overrides and the network calls a plan costs."""
+"""Sampler bookkeeping of policy files (step overrides, the network calls a plan costs) and plan input checks."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from fodmp_cli.errors import UserError
-from fodmp_cli.policy import sampler_network_calls, sampler_with_steps
+from fodmp_cli.policy import Policy, sampler_network_calls, sampler_with_steps
 
 TEACHER = {"kind": "teacher", "sampler": {"solver": "euler", "steps": 10, "sigma_max": 5.0, "sigma_min": 0.05}}
 
@@ -34,3 +35,22 @@ def test_sampler_steps_override_and_its_limits() -> None:
         sampler_with_steps(student("standard_normal"), 2)
     with pytest.raises(UserError, match="at least 1"):
         sampler_with_steps(TEACHER, 0)
+
+
+def test_plan_inputs_are_checked_for_shape_and_finiteness() -> None:
+    policy = Policy.__new__(Policy)  # the checks need only the shapes, not a network
+    policy.obs_steps, policy.obs_dim, policy.dof = 2, 3, 2
+    obs, y0, dy0 = np.zeros((1, 2, 3)), np.zeros((1, 2)), np.zeros((1, 2))
+    policy._check(obs, y0, dy0)
+    # Huge but finite values overflow a sum to Inf; they are still valid inputs.
+    policy._check(np.full((1, 2, 3), 1e308), y0, dy0)
+    for name, index in (("observations", 0), ("y0", 1), ("dy0", 2)):
+        for bad in (np.nan, np.inf, -np.inf):
+            arrays = [obs.copy(), y0.copy(), dy0.copy()]
+            arrays[index].flat[-1] = bad
+            with pytest.raises(ValueError, match=f"^{name} contain NaN or Inf"):
+                policy._check(*arrays)
+    with pytest.raises(ValueError, match=r"observations must be \[B, 2, 3\], got \[1, 2, 4\]"):
+        policy._check(np.zeros((1, 2, 4)), y0, dy0)
+    with pytest.raises(ValueError, match=r"dy0 must be \[1, 2\], got \[1, 3\]"):
+        policy._check(obs, y0, np.zeros((1, 3)))

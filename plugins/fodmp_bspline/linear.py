@@ -18,7 +18,7 @@ This file is identical in ``fodmp_prodmp`` and ``fodmp_bspline``: plugins may no
 from __future__ import annotations
 
 from abc import abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -133,9 +133,10 @@ class LinearBasisDecoder(Decoder):
         self._converted.clear()
         return self
 
-    def _buffers_like(self, ref: torch.Tensor) -> dict[str, torch.Tensor]:
-        if ref.dtype == self.pos_map.dtype and ref.device == self.pos_map.device:
-            return {name: getattr(self, name) for name in self._BUFFER_NAMES}
+    def _buffers_like(self, ref: torch.Tensor) -> Mapping[str, torch.Tensor]:
+        buffers = self._buffers  # the module's own dict, read-only here: no nn.Module.__getattr__ on every plan
+        if ref.dtype == buffers["pos_map"].dtype and ref.device == buffers["pos_map"].device:
+            return buffers  # type: ignore[return-value]  # it holds every one of _BUFFER_NAMES
         key = (ref.dtype, ref.device)
         if key not in self._converted:
             self._converted[key] = {n: cast_basis(m, ref.dtype, ref.device) for n, m in self._float64_masters.items()}

@@ -6,6 +6,7 @@ share this interface, so evaluation, export and serving never care which one the
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -175,15 +176,18 @@ class Policy:
 
     def _check(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> None:
         batch = obs.shape[0]
-        flat = int(np.prod(obs.shape[2:])) if obs.ndim >= 3 else -1
+        flat = math.prod(obs.shape[2:]) if obs.ndim >= 3 else -1
         if obs.ndim < 3 or obs.shape[1] != self.obs_steps or flat != self.obs_dim:
             raise ValueError(f"observations must be [B, {self.obs_steps}, {self.obs_dim}], got {list(obs.shape)}")
         for name, arr in (("y0", y0), ("dy0", dy0)):
             if arr.shape != (batch, self.dof):
                 raise ValueError(f"{name} must be [{batch}, {self.dof}], got {list(arr.shape)}")
-        for name, arr in (("observations", obs), ("y0", y0), ("dy0", dy0)):
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name} contain NaN or Inf")
+        # NaN and Inf survive a sum, so one sum per array clears the common case; only a non-finite sum (which an
+        # overflow of huge finite values can also give) pays for the element-wise test that names the culprit.
+        with np.errstate(over="ignore"):
+            for name, arr in (("observations", obs), ("y0", y0), ("dy0", dy0)):
+                if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
+                    raise ValueError(f"{name} contain NaN or Inf")
 
 
 @dataclass
