@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import REPO
 from fodmp_cli.recipe import RecipeError, apply_overrides, deep_merge, load_recipe
 
 BASE = "name: demo\nseed: 3\nenv:\n  name: fake\n  size: 5\n"
@@ -190,3 +191,9 @@ def test_cli_broken_recipe_exit_code_2_without_traceback(tmp_path: Path, fake_en
     assert "did you mean 'steps'" in result.stderr
     assert "Traceback" not in result.stderr
     assert result.stdout == ""
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "recipes").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_recipe_validates(path: Path) -> None:
+    recipe = load_recipe(path)
+    assert recipe.name and recipe.resolved()["env"]["name"] == recipe.env.name
