@@ -13,6 +13,7 @@ from fodmp_cli.denoiser import build_denoiser
 from fodmp_cli.diffusion import geometric_sigmas, ode_step, sample_ode
 from fodmp_cli.distill import (
     ConsistencyDistillationTask,
+    _weight_shape,
     build_student,
     decoder_noise_basis,
     projected_parameter_noise,
@@ -363,6 +364,14 @@ def test_a_student_network_of_its_own_is_recorded_beside_the_teachers() -> None:
     assert same["network"] == teacher_model["network"] and same["student"]["own_network"] is False
     del same["student"]["teacher_network"]
     assert build_student(same).teacher_net.inp.weight.shape[0] == 64
+
+
+def test_an_initialising_teacher_must_share_the_fields_its_weights_depend_on() -> None:
+    mlp = NetworkSection(width=32, depth=1).model_dump()
+    assert _weight_shape(mlp) == _weight_shape({**mlp, "dropout": 0.1, "heads": 1, "ff_mult": 2})
+    assert _weight_shape(mlp) != _weight_shape({**mlp, "width": 64})
+    transformer = NetworkSection(kind="transformer", width=32, depth=1).model_dump()
+    assert _weight_shape(transformer) != _weight_shape({**transformer, "ff_mult": 2})
 
 
 @pytest.mark.parametrize("decoder", ["prodmp", "bspline", "chunk"])

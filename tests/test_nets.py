@@ -130,3 +130,23 @@ def test_mlp_conditioning_cache_follows_replaced_weights_and_loads_under_inferen
                     setattr(mine, name, torch.nn.Parameter(getattr(theirs, name).detach().clone()))
         with torch.inference_mode():
             torch.testing.assert_close(net(x, obs, state, c_noise), expected, rtol=1e-5, atol=1e-6)
+
+
+def test_mlp_conditioning_cache_follows_each_weight_replaced_alone() -> None:
+    """The cache holds every weight of a planning forward, so replacing any single one must be a miss."""
+    torch.manual_seed(0)
+    x, obs, state, c_noise = inputs()
+    net = build_network("mlp", SHAPES, **SIZES).eval()
+    modules = {"inp": net.inp, "ff": net.blocks[0].ff[0], "head": net.head, "film": net.blocks[1].film}
+    for label, module in modules.items():
+        with torch.inference_mode():
+            before = net(x, obs, state, c_noise)  # fills the cache
+        weight = module.weight.detach()
+        module.weight = torch.nn.Parameter(weight + torch.linspace(0, 1, weight.numel()).view_as(weight))
+        with torch.no_grad():
+            reference = net(x, obs, state, c_noise)  # the unfolded forward: no cache
+        with torch.inference_mode():
+            planned = net(x, obs, state, c_noise)
+        assert not torch.allclose(reference, before, atol=1e-3), label
+        # Folding reorders float32 arithmetic; a stale cache would be off by the change itself (> 1e-3).
+        torch.testing.assert_close(planned, reference, rtol=1e-4, atol=1e-5, msg=label)

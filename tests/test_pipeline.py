@@ -164,7 +164,12 @@ def test_a_student_with_a_network_of_its_own(
     for name, value in small_policy.model.net.state_dict().items():
         torch.testing.assert_close(student.net.state_dict()[name], value, rtol=0, atol=0)
     # ... refused by name where its weights would mean something else: another network, or another kind of policy.
-    for wrong, message in (("stages/teacher", "network: {"), ("stages/student-small", "is a student policy")):
+    refusals = (
+        ("stages/teacher", "network: {"),
+        ("stages/student-small", "is a student policy"),
+        ("stages/no-such-teacher", "distill.init_from: stages/no-such-teacher: no such run directory"),
+    )
+    for wrong, message in refusals:
         bad = ["--set", f"distill.init_from={wrong}"]
         assert main(["distill", RECIPE, *args, "--out", "stages/student-bad", *small, *bad, "--quiet"]) == 2
         assert message in capsys.readouterr().err
@@ -181,6 +186,17 @@ def test_recorded_plan_inputs_are_part_of_the_distill_key(tmp_path: Path) -> Non
     save_plan_inputs(inputs, rows * 2, {})  # re-recorded at the same path
     second = stage_keys(recipe)
     assert first["distill"] != second["distill"] and first["train-teacher"] == second["train-teacher"]
+
+
+def test_the_initialising_teacher_is_part_of_the_distill_key(tmp_path: Path) -> None:
+    """distill.init_from by content: a teacher re-trained at the same run directory re-runs distill."""
+    run_dir = tmp_path / "teacher-small"
+    run_dir.mkdir()
+    keys = []
+    for content in (b"first", b"second"):
+        (run_dir / "policy.safetensors").write_bytes(content)
+        keys.append(stage_keys(load_recipe(RECIPE, [f"distill.init_from={run_dir}"])))
+    assert keys[0]["distill"] != keys[1]["distill"] and keys[0]["train-teacher"] == keys[1]["train-teacher"]
 
 
 def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -54,3 +56,18 @@ def test_plan_inputs_are_checked_for_shape_and_finiteness() -> None:
         policy._check(np.zeros((1, 2, 4)), y0, dy0)
     with pytest.raises(ValueError, match=r"dy0 must be \[1, 2\], got \[1, 3\]"):
         policy._check(obs, y0, np.zeros((1, 3)))
+
+
+def test_the_finiteness_check_warns_about_nothing() -> None:
+    """Both infinities in one array (inf - inf in a partial sum) are an error, not a RuntimeWarning first."""
+    policy = Policy.__new__(Policy)
+    policy.obs_steps, policy.obs_dim, policy.dof = 2, 4, 2
+    obs, y0 = np.zeros((1, 2, 4)), np.zeros((1, 2))
+    mixed = np.array([[[np.inf, -np.inf, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]])
+    huge = np.array([[[1e308, -1e308, 1e308, -1e308], [1e308, -1e308, 1e308, -1e308]]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="observations contain NaN or Inf"):
+            policy._check(mixed, y0, y0)
+        policy._check(huge, y0, y0)  # finite, however the sum goes
+        policy._check(obs, y0, y0)

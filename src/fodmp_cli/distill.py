@@ -486,6 +486,14 @@ def _endpoint_pool(
 _INIT_SHAPE_FIELDS = ("decoder", "grid", "dof", "obs_steps", "obs_dim", "precond")
 
 
+def _weight_shape(network: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The network fields its weights depend on: not dropout, and an MLP has no attention heads or ff_mult."""
+    if network is None:
+        return None
+    ignored = {"dropout"} | ({"heads", "ff_mult"} if network.get("kind") == "mlp" else set())
+    return {k: v for k, v in network.items() if k not in ignored}
+
+
 def _initialise_from(
     student: ConsistencyStudent, target: Path, model_meta: dict[str, Any], normalizer: Normalizer
 ) -> dict[str, Any]:
@@ -495,24 +503,32 @@ def _initialise_from(
     from fodmp_cli.artifacts import file_sha256
     from fodmp_cli.evaluate import resolve_policy_path
 
-    path = resolve_policy_path(target)
+    try:
+        path = resolve_policy_path(target)
+    except UserError as exc:
+        raise UserError(f"distill.init_from: {exc}") from None
     meta = read_policy_metadata(path)
     if meta["kind"] != "teacher":
         raise UserError(f"distill.init_from: {path} is a {meta['kind']} policy; it must be a teacher")
     model = meta["model"]
-    differing = [k for k in (*_INIT_SHAPE_FIELDS, "network") if model.get(k) != model_meta.get(k)]
+    differing = [k for k in _INIT_SHAPE_FIELDS if model.get(k) != model_meta.get(k)]
+    if _weight_shape(model.get("network")) != _weight_shape(model_meta["network"]):
+        differing.append("network")
     if differing:
         shown = "; ".join(f"{k}: {model.get(k)} vs the student's {model_meta.get(k)}" for k in differing[:3])
         raise UserError(f"distill.init_from: {path} was trained for another model ({shown})")
     tensors = load_policy_tensors(path)
-    theirs = Normalizer.from_state_tensors(tensors, ["obs", "traj"]).state_tensors()
-    if any(not torch.equal(v, theirs[k]) for k, v in normalizer.state_tensors().items()):
-        raise UserError(
-            f"distill.init_from: {path} was trained with other normalization statistics than the distilled teacher "
-            "(another dataset?): its weights would read other numbers"
-        )
     prefix = "model.net."
-    student.net.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
+    try:
+        theirs = Normalizer.from_state_tensors(tensors, ["obs", "traj"]).state_tensors()
+        if any(not torch.equal(v, theirs[k]) for k, v in normalizer.state_tensors().items()):
+            raise UserError(
+                f"distill.init_from: {path} was trained with other normalization statistics than the distilled "
+                "teacher (another dataset?): its weights would read other numbers"
+            )
+        student.net.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
+    except (ValueError, RuntimeError) as exc:  # a readable file whose tensors do not match its own metadata
+        raise UserError(f"distill.init_from: {path}: its tensors do not fit its model: {exc}") from None
     return {"path": str(path), "sha256": file_sha256(path)}
 
 

@@ -184,7 +184,7 @@ class Policy:
                 raise ValueError(f"{name} must be [{batch}, {self.dof}], got {list(arr.shape)}")
         # NaN and Inf survive a sum, so one sum per array clears the common case; only a non-finite sum (which an
         # overflow of huge finite values can also give) pays for the element-wise test that names the culprit.
-        with np.errstate(over="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"):  # inf - inf in a partial sum is NaN, no warning
             for name, arr in (("observations", obs), ("y0", y0), ("dy0", dy0)):
                 if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
                     raise ValueError(f"{name} contain NaN or Inf")

@@ -80,6 +80,14 @@ class NetworkSection(Section):
     dropout: float = Field(0.0, ge=0.0, lt=1.0)
     sigma_embedding: int = Field(64, ge=4, description="sinusoidal noise-level embedding size")
 
+    @model_validator(mode="after")
+    def _shape(self) -> NetworkSection:
+        if self.kind == "transformer" and self.width % self.heads:
+            raise ValueError(f"transformer width {self.width} must be divisible by heads {self.heads}")
+        if self.sigma_embedding % 2:
+            raise ValueError(f"sigma_embedding must be even, got {self.sigma_embedding}")
+        return self
+
 
 class OptimSection(Section):
     lr: float = Field(1e-3, gt=0)
