@@ -91,8 +91,14 @@ def test_mlp_folded_noise_conditioning_matches_training_forward_and_follows_weig
         torch.testing.assert_close(first, reference, rtol=1e-5, atol=1e-6)
         assert torch.equal(second, first)
     # e.g. an EMA update: of the FiLM and LayerNorm weights folded into the cache, and of the others it holds too
-    changed_params = (net.blocks[0].film.weight, net.blocks[1].norm.weight, net.blocks[0].ff[0].weight, net.head.bias)
-    for changed_param in (*changed_params, net.inp.weight):
+    held = (
+        net.blocks[0].film.weight,
+        net.blocks[1].norm.weight,
+        net.blocks[0].ff[0].weight,
+        net.head.bias,
+        net.inp.weight,
+    )
+    for changed_param in held:
         with torch.no_grad():
             # Not a uniform shift, which the LayerNorms would cancel.
             changed_param.add_(torch.linspace(0, 1, changed_param.numel()).view_as(changed_param))

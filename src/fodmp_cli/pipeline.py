@@ -37,14 +37,16 @@ def _input_files_digest(recipe: Recipe, stage: str) -> str:
     """Files a stage reads besides the recipe and earlier stages: distill's recorded plan inputs and initialising
     teacher, by content, so re-making them at the same path re-runs distill (a missing file leaves the key alone;
     distill refuses it)."""
+    from fodmp_cli.evaluate import resolve_policy_path
+
     if stage != "distill":
         return ""
     digests = []
     for name in (recipe.distill.endpoint_observations, recipe.distill.init_from):
-        path = recipe.path(name) if name else None
-        if path is not None and path.is_dir():
-            path = path / "policy.safetensors"
-        digests.append(file_sha256(path) if path is not None and path.is_file() else "")
+        try:  # a file, or a run directory's policy file, as distill reads it
+            digests.append(file_sha256(resolve_policy_path(recipe.path(name))) if name else "")
+        except UserError:
+            digests.append("")
     return "".join(digests)
 
 
