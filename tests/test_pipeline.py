@@ -146,6 +146,18 @@ def test_a_student_with_a_network_of_its_own(
     assert main(["distill", RECIPE, *args, "--out", "stages/student-bad", *bad, "--quiet"]) == 2
     assert "distill.network.width" in capsys.readouterr().err
     assert not Path("stages/student-bad").exists()
+    assert meta["initialisation"] == "fresh"
+
+    # A network that differs from the teacher's only in dropout starts from the teacher's weights all the same.
+    teacher_net = teacher_meta["model"]["network"]
+    shape = [f"distill.network.{k}={v}" for k, v in teacher_net.items() if k != "dropout"]
+    no_dropout = [x for arg in [*shape, "distill.network.dropout=0.25"] for x in ("--set", arg)]
+    cli_json(capsys, "distill", RECIPE, *args, "--out", "stages/student-dropout", *no_dropout)
+    meta = read_policy_metadata(Path("stages/student-dropout/policy.safetensors"))
+    assert meta["initialisation"] == "teacher" and meta["model"]["network"]["dropout"] == 0.25
+    moved = Policy.from_file(Path("stages/student-dropout/policy.safetensors")).model.net.inp.weight
+    start = Policy.from_file(Path("stages/teacher/policy.safetensors")).model.net.inp.weight
+    assert (moved - start).abs().max() < 0.01  # four small optimizer steps away, not a fresh draw
 
     # distill.init_from: a teacher of the student's shape, trained on the same data, initialises it.
     small_teacher = ["--set", "teacher.network.width=32", "--set", "teacher.network.depth=1"]
@@ -154,6 +166,7 @@ def test_a_student_with_a_network_of_its_own(
     init = ["--set", "distill.init_from=stages/teacher-small"]
     cli_json(capsys, "distill", RECIPE, *args, "--out", "stages/student-init", *small, *init)
     recorded = read_policy_metadata(Path("stages/student-init/policy.safetensors"))["init_from"]
+    assert read_policy_metadata(Path("stages/student-init/policy.safetensors"))["initialisation"] == "init_from"
     assert recorded["path"] == "stages/teacher-small/policy.safetensors" and len(recorded["sha256"]) == 64
     recipe = load_recipe(RECIPE, ["distill.network.width=32", "distill.network.depth=1"])
     student_meta = student_model_meta(teacher_meta["model"], recipe.distill, 0.5)

@@ -575,15 +575,20 @@ def distill(
             f"{teacher_meta['model']['obs_dim']}"
         )
     model_meta = student_model_meta(teacher_meta["model"], cfg, float(teacher_meta["model"]["precond"]["sigma_data"]))
-    # The student starts from the teacher's weights; a network of its own from distill.init_from's, or a seeded
-    # fresh initialisation.
+    # The student starts from the teacher's weights, also where its own network differs only in what the weights do
+    # not depend on (dropout: a teacher trained with it may be distilled into a student without); a network of
+    # another shape starts from distill.init_from's weights, or from a seeded fresh initialisation.
     torch.manual_seed(recipe.seed)
     student = build_student(model_meta)
     init_info = None
     if cfg.init_from:
         init_info = _initialise_from(student, recipe.path(cfg.init_from), model_meta, normalizer)
-    elif cfg.network is None:
+        initialisation = "init_from"
+    elif _weight_shape(model_meta["network"]) == _weight_shape(teacher_meta["model"]["network"]):
         student.net.load_state_dict(teacher.net.state_dict())
+        initialisation = "teacher"
+    else:
+        initialisation = "fresh"
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
     settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
@@ -626,6 +631,7 @@ def distill(
             "dataset_seeds": data.dataset_seeds + (pool_info["seeds"] if pool_info else []),
             "endpoint_observations": pool_info,
             "init_from": init_info,
+            "initialisation": initialisation,
             "eval_defaults": recipe.eval.model_dump(),
             "train_steps": result.steps,
             "distill": distill_settings,

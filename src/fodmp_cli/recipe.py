@@ -118,6 +118,13 @@ class TeacherSection(Section):
     sigma_max: float = Field(5.0, gt=0, description="largest sampler noise level")
     sampler: Literal["euler", "heun"] = "euler"
     sampler_steps: int = Field(10, ge=1)
+    obs_noise: float = Field(
+        0.0,
+        ge=0.0,
+        description="std of Gaussian jitter added to each training batch's normalized observations (not to "
+        "validation's): the teacher learns to act near the demonstrated states too, which closed-loop control "
+        "reaches; 0 (default): the demonstrations' observations as recorded",
+    )
 
     @model_validator(mode="after")
     def _sigma_order(self) -> TeacherSection:

@@ -101,16 +101,21 @@ def load_training_data(recipe: Recipe, store_path: Path, normalizer: Normalizer 
 class DenoisingTask:
     """MPD's training objective, as a :class:`fodmp_cli.train.TrainTask`."""
 
-    def __init__(self, data: TrainingData, sigma_mean: float, sigma_std: float) -> None:
+    def __init__(self, data: TrainingData, sigma_mean: float, sigma_std: float, obs_noise: float = 0.0) -> None:
         self.data = data
         self.sigma_mean = sigma_mean
         self.sigma_std = sigma_std
+        self.obs_noise = obs_noise
 
     def sample_batch(
         self, generator: torch.Generator, batch_size: int, device: torch.device
     ) -> dict[str, torch.Tensor]:
         index = torch.randint(len(self.data.train), (batch_size,), generator=generator)
-        return {k: v.to(device) for k, v in self.data.train.select(index).items()}
+        batch = self.data.train.select(index)
+        if self.obs_noise > 0:
+            # Drawn from the loop's generator, so a resumed run sees the same jitter it would have seen.
+            batch["obs"] = batch["obs"] + self.obs_noise * torch.randn(batch["obs"].shape, generator=generator)
+        return {k: v.to(device) for k, v in batch.items()}
 
     def _loss(self, model: torch.nn.Module, batch: dict[str, torch.Tensor], generator: torch.Generator) -> torch.Tensor:
         traj = batch["traj"]
@@ -225,7 +230,7 @@ def train_teacher(
     torch.manual_seed(recipe.seed)  # network initialisation is part of the recipe's reproducibility
     model = build_denoiser(model_meta)
     settings = train_settings(cfg, steps, recipe.seed)
-    task = DenoisingTask(data, cfg.train_sigma_mean, cfg.train_sigma_std)
+    task = DenoisingTask(data, cfg.train_sigma_mean, cfg.train_sigma_std, cfg.obs_noise)
     try:
         result = train(
             model, task, settings, run_dir, resume=resume, device=device, quiet=quiet, description="train-teacher"
