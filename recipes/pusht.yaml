@@ -20,6 +20,8 @@ horizon:
 eval:
   episodes: 100
 # Sized for a 2-core CPU: ~13 optimizer steps/s on one thread, so ~20 minutes of teacher training.
+# No regularisation on purpose: `--set teacher.network.dropout=0.05` makes a better MPD (86% against 77%, 300 seeds)
+# but not a better one-call student (71% against 72%; README, "A stronger Push-T teacher").
 teacher:
   steps: 15000
   batch_size: 256
