@@ -372,6 +372,8 @@ def test_an_initialising_teacher_must_share_the_fields_its_weights_depend_on() -
     assert _weight_shape(mlp) != _weight_shape({**mlp, "width": 64})
     transformer = NetworkSection(kind="transformer", width=32, depth=1).model_dump()
     assert _weight_shape(transformer) != _weight_shape({**transformer, "ff_mult": 2})
+    # A transformer's heads split the same weights another way: they would load, and mean something else.
+    assert _weight_shape(transformer) != _weight_shape({**transformer, "heads": 8})
 
 
 @pytest.mark.parametrize("decoder", ["prodmp", "bspline", "chunk"])

@@ -127,7 +127,8 @@ def test_recorded_plan_inputs_feed_the_endpoint_term(
 def test_a_student_with_a_network_of_its_own(
     workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """`distill.network`: a smaller student, freshly initialised, that eval and the policy file take unchanged."""
+    """`distill.network`: a smaller student, freshly initialised, that eval and the policy file take unchanged; one
+    differing from the teacher's only in dropout starts from the teacher's weights."""
     monkeypatch.chdir(workdir)
     args = ["--teacher", "stages/teacher", "--data", "stages/data.zarr", "--steps", "4"]
     small = ["--set", "distill.network.width=32", "--set", "distill.network.depth=1"]
@@ -136,7 +137,7 @@ def test_a_student_with_a_network_of_its_own(
     teacher_meta = read_policy_metadata(Path("stages/teacher/policy.safetensors"))
     assert meta["model"]["network"]["width"] == 32 and meta["model"]["network"]["depth"] == 1
     assert meta["model"]["student"]["teacher_network"] == teacher_meta["model"]["network"]
-    assert meta["distill"]["network"]["width"] == 32
+    assert meta["distill"]["network"]["width"] == 32 and meta["initialisation"] == "fresh"
     policy = Policy.from_file(Path("stages/student-small/policy.safetensors"))
     assert policy.model.net.inp.weight.shape[0] == 32
     report = cli_json(capsys, "eval", "stages/student-small", "--episodes", "1")
@@ -146,7 +147,6 @@ def test_a_student_with_a_network_of_its_own(
     assert main(["distill", RECIPE, *args, "--out", "stages/student-bad", *bad, "--quiet"]) == 2
     assert "distill.network.width" in capsys.readouterr().err
     assert not Path("stages/student-bad").exists()
-    assert meta["initialisation"] == "fresh"
 
     # A network that differs from the teacher's only in dropout starts from the teacher's weights all the same.
     teacher_net = teacher_meta["model"]["network"]

@@ -48,10 +48,23 @@ def test_jitter_moves_only_the_observations_by_the_recipe_std() -> None:
 
 
 def test_jitter_is_drawn_from_the_loops_generator() -> None:
-    # Same generator state, same jitter: a resumed run restores the generator and so sees the same batches.
+    # The jitter is the loop generator's next draw after the window indices: a resumed run restores that generator
+    # and so sees the same batches; a jitter from any other source would differ from this reconstruction.
     task = _task(0.1)
-    assert torch.equal(_batch(task, seed=3)["obs"], _batch(task, seed=3)["obs"])
-    assert not torch.equal(_batch(task, seed=3)["obs"], _batch(task, seed=4)["obs"])
+    generator = torch.Generator().manual_seed(3)
+    batch = task.sample_batch(generator, 256, torch.device("cpu"))
+    replay = torch.Generator().manual_seed(3)
+    index = torch.randint(64, (256,), generator=replay)
+    expected = task.data.train.obs[index] + 0.1 * torch.randn(batch["obs"].shape, generator=replay)
+    assert torch.equal(batch["obs"], expected)
+    # ... and the generator moves on: the next batch's jitter is its next draw, not the first one again.
+    following = task.sample_batch(generator, 256, torch.device("cpu"))
+    index_next = torch.randint(64, (256,), generator=replay)
+    jitter_next = 0.1 * torch.randn(batch["obs"].shape, generator=replay)
+    assert torch.equal(following["obs"], task.data.train.obs[index_next] + jitter_next)
+    assert not torch.equal(
+        following["obs"] - task.data.train.obs[index_next], batch["obs"] - task.data.train.obs[index]
+    )
 
 
 def test_validation_reads_the_recorded_observations() -> None:

@@ -28,6 +28,7 @@ import copy
 import functools
 import math
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -589,6 +590,13 @@ def distill(
         initialisation = "teacher"
     else:
         initialisation = "fresh"
+        if not quiet:  # a silent fresh start would hide a network meant to be the teacher's with one field changed
+            shown = ", ".join(f"{k} {v}" for k, v in (_weight_shape(model_meta["network"]) or {}).items())
+            print(
+                f"distill: the student's network ({shown}) differs from the teacher's in shape, so it starts from a "
+                "fresh initialisation; distill.init_from gives it a head start",
+                file=sys.stderr,
+            )
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
     settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
@@ -653,6 +661,7 @@ def distill(
         "run_dir": str(run_dir),
         "policy": str(run_dir / "policy.safetensors"),
         "teacher": str(teacher_path),
+        "initialisation": initialisation,
         "steps": result.steps,
         "final_loss": result.final_loss,
         "samples_per_second": result.samples_per_second,

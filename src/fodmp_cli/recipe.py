@@ -208,10 +208,11 @@ class DistillSection(Section):
     inference_steps: int = Field(1, ge=1, le=3)
     network: NetworkSection | None = Field(
         None,
-        description="the student's own network, trained from a fresh initialisation (seeded by the recipe's seed) "
-        "instead of from the teacher's weights: a smaller student plans faster, since at batch 1 a forward is the time "
-        "to stream its weights from memory (README, Latency). None (default): the teacher's network and weights, as "
-        "Algorithm 1 initialises the student",
+        description="the student's own network: a smaller student plans faster, since at batch 1 a forward is the "
+        "time to stream its weights from memory (README, Latency). One of another shape than the teacher's starts "
+        "from a fresh initialisation (seeded by the recipe's seed); one that differs only in what the weights do not "
+        "depend on (dropout) from the teacher's weights. Unset fields take the section's defaults, not the "
+        "teacher's. None (default): the teacher's network and weights, as Algorithm 1 initialises the student",
     )
     init_from: str | None = Field(
         None,
@@ -219,7 +220,7 @@ class DistillSection(Section):
         "`network`, a denoiser of that shape trained on the same data (`fodmp train-teacher RECIPE --set "
         "teacher.network.width=256 --out ...`) gives the smaller student the head start a fresh initialisation lacks, "
         "while the distilled teacher stays the recipe's. None (default): the distilled teacher's weights, or a fresh "
-        "initialisation where `network` is set",
+        "initialisation where `network` has another shape than the teacher's",
     )
 
     @model_validator(mode="after")
