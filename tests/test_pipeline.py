@@ -138,6 +138,9 @@ def test_a_student_with_a_network_of_its_own(
     assert meta["model"]["network"]["width"] == 32 and meta["model"]["network"]["depth"] == 1
     assert meta["model"]["student"]["teacher_network"] == teacher_meta["model"]["network"]
     assert meta["distill"]["network"]["width"] == 32 and meta["initialisation"] == "fresh"
+    # Not quiet, the fresh start is said aloud: a network meant as the teacher's with one field changed shows here.
+    assert main(["distill", RECIPE, *args, "--out", "stages/student-small-loud", *small]) == 0
+    assert "starts from a fresh initialisation" in capsys.readouterr().err
     policy = Policy.from_file(Path("stages/student-small/policy.safetensors"))
     assert policy.model.net.inp.weight.shape[0] == 32
     report = cli_json(capsys, "eval", "stages/student-small", "--episodes", "1")
