@@ -582,16 +582,17 @@ def distill(
     torch.manual_seed(recipe.seed)
     student = build_student(model_meta)
     init_info = None
+    student_shape = _weight_shape(model_meta["network"]) or {}
     if cfg.init_from:
         init_info = _initialise_from(student, recipe.path(cfg.init_from), model_meta, normalizer)
         initialisation = "init_from"
-    elif _weight_shape(model_meta["network"]) == _weight_shape(teacher_meta["model"]["network"]):
+    elif student_shape == _weight_shape(teacher_meta["model"]["network"]):
         student.net.load_state_dict(teacher.net.state_dict())
         initialisation = "teacher"
     else:
         initialisation = "fresh"
         if not quiet:  # a silent fresh start would hide a network meant to be the teacher's with one field changed
-            shown = ", ".join(f"{k} {v}" for k, v in (_weight_shape(model_meta["network"]) or {}).items())
+            shown = ", ".join(f"{k} {v}" for k, v in student_shape.items())
             print(
                 f"distill: the student's network ({shown}) differs from the teacher's in shape, so it starts from a "
                 "fresh initialisation; distill.init_from gives it a head start",
