@@ -49,6 +49,9 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert report["sampler_steps"] == 10 and report["latency_ms"]["p50"] > 0
     assert min(report["seeds"]) >= 1_000_000  # disjoint from collection seeds (all below 999_983)
     assert Path("stages/teacher/eval.json").exists()
+    # per-seed scores (for paired comparisons) average to the report's score, seed for seed
+    assert list(report["scores_by_seed"]) == [str(s) for s in report["seeds"]]
+    assert np.mean(list(report["scores_by_seed"].values())) == pytest.approx(report["mean_score"])
     again = cli_json(capsys, "eval", "stages/teacher", "--episodes", "2")
     assert again["successes_by_seed"] == report["successes_by_seed"]
     assert again["mean_score"] == report["mean_score"]  # same seeds, same plans

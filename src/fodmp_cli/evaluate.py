@@ -274,6 +274,8 @@ def summarize(
         "smoothness": smooth,
         "seeds": [r["seed"] for r in results],
         "successes_by_seed": {str(r["seed"]): r["success"] for r in results},
+        # Per-seed scores let two reports on the same seeds be compared pairwise (benchmarks/paired.py).
+        "scores_by_seed": {str(r["seed"]): float(r["score"]) for r in results},
         "model": str(policy_path),
         "model_sha256": file_sha256(policy_path),
         "seconds": seconds,

@@ -65,7 +65,7 @@ def test_exported_file_plans_exactly_like_the_run_directory(student: Path, expor
 def test_eval_of_the_file_matches_eval_of_the_run(student: Path, exported: Path, tmp_path: Path) -> None:
     run = evaluate(student.parent, episodes=1, seed=1_000_000, max_steps=24, out=tmp_path / "run.json", quiet=True)
     file = evaluate(exported, episodes=1, seed=1_000_000, max_steps=24, quiet=True)
-    for key in ("successes_by_seed", "mean_score", "episode_steps", "smoothness", "seeds"):
+    for key in ("successes_by_seed", "scores_by_seed", "mean_score", "episode_steps", "smoothness", "seeds"):
         assert file[key] == run[key], key  # smoothness is a function of the commanded trajectory
 
 

@@ -158,6 +158,8 @@ def test_robot_cli_prints_success_and_latency_json(endpoint: str, capsys: pytest
     assert {"request_to_reply", "server_compute", "plan_age_at_use"} <= set(report["latency_ms"])
     assert set(report["ticks"]) == {"total", "missed", "held"}
     assert report["model_sha256"] and report["realtime_factor"] == 4.0
+    assert list(report["scores_by_seed"]) == [str(s) for s in report["seeds"]]
+    assert list(report["scores_by_seed"].values()) == [report["mean_score"]]  # one episode
 
 
 def test_robot_refuses_a_server_trained_for_another_env(endpoint: str, capsys: pytest.CaptureFixture[str]) -> None:

@@ -404,6 +404,7 @@ class Robot:
                 "success_definition", "plugin is_success(info) at any step of the episode"
             ),
             "successes_by_seed": {str(e["seed"]): e["success"] for e in episodes},
+            "scores_by_seed": {str(e["seed"]): float(e["score"]) for e in episodes},
             "mean_score": float(np.mean([e["score"] for e in episodes])) if n else 0.0,
             "episode_steps": [e["steps"] for e in episodes],
             "latency_ms": {
