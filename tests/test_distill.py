@@ -366,6 +366,23 @@ def test_a_student_network_of_its_own_is_recorded_beside_the_teachers() -> None:
     assert build_student(same).teacher_net.inp.weight.shape[0] == 64
 
 
+def test_a_carried_teacher_stays_in_eval_mode_while_the_student_trains() -> None:
+    """A dropout teacher's estimate (teacher_estimate) must not become a dropout draw when the loop calls train()."""
+    meta = student_model_meta(
+        {k: v for k, v in model_meta("paper").items() if k != "student"},
+        DistillSection(paper_inference_noise="teacher_estimate"),
+        0.5,
+    )
+    meta["student"]["teacher_network"] = {**meta["network"], "dropout": 0.5}
+    student = build_student(meta).train()
+    assert student.training and student.net.training and not student.teacher_net.training
+    x, obs, zeros = torch.randn(4, STEPS, 1), torch.randn(4, 1, 1), torch.zeros(4, 1)
+    first, second = (student.teacher_params(x, obs, zeros, zeros, 1.0) for _ in range(2))
+    torch.testing.assert_close(first, second)
+    student.eval().train()
+    assert student.net.training and not student.teacher_net.training
+
+
 def test_an_initialising_teacher_must_share_the_fields_its_weights_depend_on() -> None:
     mlp = NetworkSection(width=32, depth=1).model_dump()
     assert _weight_shape(mlp) == _weight_shape({**mlp, "dropout": 0.1, "heads": 1, "ff_mult": 2})

@@ -83,6 +83,14 @@ class ConsistencyStudent(nn.Module):
         self.top_noise_basis: torch.Tensor | None
         self.register_buffer("top_noise_basis", decoder_noise_basis(decoder) if top_noise_projection else None)
 
+    def train(self, mode: bool = True) -> ConsistencyStudent:
+        super().train(mode)
+        # The carried teacher is frozen: its estimate is the deterministic network's (no dropout draw) in whatever
+        # mode a training loop, DDP or a caller puts the student.
+        if self.teacher_net is not None:
+            self.teacher_net.eval()
+        return self
+
     # -- pieces ---------------------------------------------------------------------------------------
     def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.decoder.decode(params, y0, dy0)
