@@ -374,6 +374,7 @@ def test_a_carried_teacher_stays_in_eval_mode_while_the_student_trains() -> None
         0.5,
     )
     meta["student"]["teacher_network"] = {**meta["network"], "dropout": 0.5}
+    assert not build_student(meta).teacher_net.training  # frozen from the start, before any train()/eval()
     student = build_student(meta).train()
     assert student.training and student.net.training and not student.teacher_net.training
     x, obs, zeros = torch.randn(4, STEPS, 1), torch.randn(4, 1, 1), torch.zeros(4, 1)

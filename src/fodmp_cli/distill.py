@@ -75,7 +75,7 @@ class ConsistencyStudent(nn.Module):
         # Only variant paper with teacher_estimate inference carries the (frozen) teacher network.
         self.teacher_net = teacher_net
         if teacher_net is not None:
-            teacher_net.requires_grad_(False)
+            teacher_net.requires_grad_(False).eval()
         # paper_top_input noise_projection: at sigma_max the student's network reads parameter noise as the
         # trajectory noise it stands for, sigma_max Q theta[:r] (see decoder_noise_basis). Stored with the weights:
         # Q is not unique (repeated singular values), and the network learned its c_skip term for this one; a file
