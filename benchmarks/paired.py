@@ -26,6 +26,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from fodmp_cli.reports import report_method
+
 
 class ReportError(ValueError):
     """A report, or a pair of reports, that cannot be compared; the message names what is wrong."""
@@ -121,9 +123,7 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
 
 
 def describe(report: dict[str, Any], path: Path) -> str:
-    override = report.get("sampler_steps_override")
-    method = report.get("method", "?") if override is None else f"{report.get('method', '?')}@{override}"
-    return f"{method} ({path})"
+    return f"{report_method(report, path)} ({path})"
 
 
 def main() -> None:

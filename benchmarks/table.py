@@ -7,28 +7,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 from pathlib import Path
 
-
-def sampler_override(report: dict, path: Path) -> int | None:
-    """The ``--sampler-steps`` a report was made with: recorded in it, or (reports from before it was recorded)
-    read from eval's default file name for it, ``eval-steps{N}.json``."""
-    if "sampler_steps_override" in report:
-        value = report["sampler_steps_override"]
-        return None if value is None else int(value)
-    match = re.fullmatch(r"eval-steps(\d+)(?:-.*)?\.json", path.name)
-    return int(match.group(1)) if match else None
+from fodmp_cli.reports import report_method
 
 
 def row(path: Path) -> dict:
     r = json.loads(path.read_text())
-    override = sampler_override(r, path)
     return {
         "report": str(path),
-        # A policy evaluated at another step count than its own is another row: e.g. "mpd@1", the teacher's
-        # one-step denoiser, the baseline a one-step student has to beat.
-        "method": r["method"] if override is None else f"{r['method']}@{override}",
+        "method": report_method(r, path),  # e.g. "mpd@1": the teacher's one-step denoiser is a row of its own
         "env": r["env"],
         "task": r["env_config"].get("task") or r["env_config"].get("obs_mode"),
         "episodes": r["episodes"],

@@ -74,6 +74,17 @@ def test_reports_of_different_tasks_are_not_paired() -> None:
     assert paired.compare(pusht, dict(pusht))["seeds"] == 1
 
 
+def test_a_report_at_another_step_count_is_named_with_it() -> None:
+    from fodmp_cli.reports import report_method
+
+    assert report_method({"method": "mpd", "sampler_steps_override": 3}, Path("x.json")) == "mpd@3"
+    assert report_method({"method": "mpd", "sampler_steps_override": None}, Path("eval-steps1.json")) == "mpd"
+    # reports from before the override was recorded: eval's default file name for it says it
+    assert report_method({"method": "mpd"}, Path("eval-steps1-300.json")) == "mpd@1"
+    assert report_method({"method": "fodmp"}, Path("eval-300.json")) == "fodmp"
+    assert paired.describe({"method": "dp", "sampler_steps_override": 5}, Path("r.json")) == "dp@5 (r.json)"
+
+
 def cli(tmp_path: Path, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, cwd=tmp_path)
 

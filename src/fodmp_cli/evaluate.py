@@ -23,6 +23,7 @@ from fodmp_cli.artifacts import atomic_write_json, file_sha256, read_policy_meta
 from fodmp_cli.data.plan_inputs import save_plan_inputs
 from fodmp_cli.errors import UserError
 from fodmp_cli.policy import Policy, RecedingHorizonController, sampler_network_calls, sampler_with_steps
+from fodmp_cli.reports import steps_report_name
 
 WARMUP_PLANS = 5
 
@@ -205,7 +206,7 @@ def evaluate(
     results.sort(key=lambda r: r["seed"])
     rows = [row for r in results for row in r.pop("plan_inputs", [])]
     report = summarize(meta, results, policy_path, time.time() - started, sampler_override=sampler_steps)
-    default_name = "eval.json" if sampler_steps is None else f"eval-steps{sampler_steps}.json"
+    default_name = "eval.json" if sampler_steps is None else steps_report_name(sampler_steps)
     out_path = out if out is not None else (target / default_name if target.is_dir() else None)
     if out_path is not None:
         atomic_write_json(out_path, report)
