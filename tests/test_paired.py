@@ -82,6 +82,11 @@ def test_a_report_at_another_step_count_is_named_with_it() -> None:
     # reports from before the override was recorded: eval's default file name for it says it
     assert report_method({"method": "mpd"}, Path("eval-steps1-300.json")) == "mpd@1"
     assert report_method({"method": "fodmp"}, Path("eval-300.json")) == "fodmp"
+    # another execution horizon than the recipe's is named too, after any step count
+    assert report_method({"method": "fodmp", "act_steps_override": 4}, Path("eval-act4.json")) == "fodmp/act4"
+    both = {"method": "mpd", "sampler_steps_override": 3, "act_steps_override": 2}
+    assert report_method(both, Path("x.json")) == "mpd@3/act2"
+    assert report_method({"method": "dp", "act_steps_override": None}, Path("x.json")) == "dp"
     assert paired.describe({"method": "dp", "sampler_steps_override": 5}, Path("r.json")) == "dp@5 (r.json)"
 
 

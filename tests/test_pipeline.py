@@ -79,6 +79,21 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     # ... and refused, by name, where it cannot apply: the paper's parameter-noise student is one-step only.
     assert main(["eval", "stages/student", "--episodes", "1", "--sampler-steps", "2", "--quiet"]) == 2
     assert "multistep sampling needs variant trajectory" in capsys.readouterr().err
+    # --act-steps: another execution horizon, which sets how often the controller replans, beside eval.json too.
+    assert report["act_steps"] == 8 and report["act_steps_override"] is None
+    assert [report["latency_ms"]["plans"], three["latency_ms"]["plans"]] == [
+        sum(-(-n // 8) for n in r["episode_steps"]) for r in (report, three)
+    ]  # one plan per 8 executed steps, rounded up
+    replan = cli_json(capsys, "eval", "stages/student", "--episodes", "1", "--act-steps", "3")
+    assert replan["act_steps"] == 3 and replan["act_steps_override"] == 3
+    assert replan["latency_ms"]["plans"] == -(-replan["episode_steps"][0] // 3)
+    assert replan["written_to"].endswith("stages/student/eval-act3.json")
+    both = cli_json(capsys, "eval", "stages/teacher", "--episodes", "1", "--sampler-steps", "2", "--act-steps", "1")
+    assert both["written_to"].endswith("eval-steps2-act1.json")
+    assert both["latency_ms"]["plans"] == both["episode_steps"][0]  # a plan at every step
+    assert Path("stages/teacher/eval.json").read_bytes() == canonical
+    assert main(["eval", "stages/teacher", "--episodes", "1", "--act-steps", "17", "--quiet"]) == 2
+    assert "a plan of this policy has 16 steps, so execute 1 to 16" in capsys.readouterr().err
 
 
 def test_recorded_plan_inputs_feed_the_endpoint_term(

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fodmp_cli.errors import UserError
-from fodmp_cli.policy import Policy, sampler_network_calls, sampler_with_steps
+from fodmp_cli.policy import Policy, act_steps_for, sampler_network_calls, sampler_with_steps
 
 TEACHER = {"kind": "teacher", "sampler": {"solver": "euler", "steps": 10, "sigma_max": 5.0, "sigma_min": 0.05}}
 
@@ -37,6 +37,15 @@ def test_sampler_steps_override_and_its_limits() -> None:
         sampler_with_steps(student("standard_normal"), 2)
     with pytest.raises(UserError, match="at least 1"):
         sampler_with_steps(TEACHER, 0)
+
+
+def test_act_steps_override_and_its_limits() -> None:
+    meta = {"horizon": {"obs": 2, "pred": 16, "act": 8}}
+    assert act_steps_for(meta) == 8  # the recipe's horizon.act
+    assert act_steps_for(meta, 1) == 1 and act_steps_for(meta, 16) == 16  # replan every step .. run whole plans
+    for bad in (0, 17):
+        with pytest.raises(UserError, match="has 16 steps, so execute 1 to 16"):
+            act_steps_for(meta, bad)
 
 
 def test_plan_inputs_are_checked_for_shape_and_finiteness() -> None:

@@ -22,8 +22,14 @@ from fodmp_cli import registry
 from fodmp_cli.artifacts import atomic_write_json, file_sha256, read_policy_metadata
 from fodmp_cli.data.plan_inputs import save_plan_inputs
 from fodmp_cli.errors import UserError
-from fodmp_cli.policy import Policy, RecedingHorizonController, sampler_network_calls, sampler_with_steps
-from fodmp_cli.reports import steps_report_name
+from fodmp_cli.policy import (
+    Policy,
+    RecedingHorizonController,
+    act_steps_for,
+    sampler_network_calls,
+    sampler_with_steps,
+)
+from fodmp_cli.reports import override_report_name
 
 WARMUP_PLANS = 5
 
@@ -131,6 +137,7 @@ def _rollouts(
     threads: int | None,
     sampler_steps: int | None = None,
     record_inputs: bool = False,
+    act_steps: int | None = None,
 ) -> str:
     """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries)."""
     import torch
@@ -139,7 +146,7 @@ def _rollouts(
         # Batch-1 plans of small networks are fastest, and steadiest under load, on one intra-op thread.
         torch.set_num_threads(threads)
     warnings.filterwarnings("ignore", category=UserWarning)
-    policy = Policy.from_file(Path(policy_path), sampler_steps=sampler_steps)
+    policy = Policy.from_file(Path(policy_path), sampler_steps=sampler_steps, act_steps=act_steps)
     env_meta = policy.meta["env"]
     plugin_cls = registry.load_env(env_meta["name"])
     plugin = plugin_cls(plugin_cls.Config.model_validate(env_meta["config"]))
@@ -170,15 +177,18 @@ def evaluate(
     quiet: bool = False,
     sampler_steps: int | None = None,
     record_inputs: Path | None = None,
+    act_steps: int | None = None,
 ) -> dict[str, Any]:
     """Roll the policy out on ``episodes`` seeds from ``seed``; ``sampler_steps`` overrides its sampler's step
-    count (the report then goes to ``RUN_DIR/eval-steps{N}.json``, never over the stage's ``eval.json``);
-    ``record_inputs`` writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`)."""
+    count and ``act_steps`` how many steps of each plan run before a replan (the report then goes to
+    ``RUN_DIR/eval-steps{N}.json``, ``eval-act{A}.json`` or ``eval-steps{N}-act{A}.json``, never over the stage's
+    ``eval.json``); ``record_inputs`` writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`)."""
     from fodmp_cli.progress import ProgressBar
 
     policy_path = resolve_policy_path(target)
     meta = read_policy_metadata(policy_path)
     meta = {**meta, "sampler": sampler_with_steps(meta, sampler_steps)}
+    act_steps_for(meta, act_steps)  # an out-of-range count is refused here, before any rollout
     seeds = [seed + i for i in range(episodes)]
     overlap = sorted(set(seeds) & set(meta.get("dataset_seeds", [])))
     if overlap:
@@ -188,25 +198,30 @@ def evaluate(
     started = time.time()
     recording = record_inputs is not None
     chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
+
+    def rollout_args(chunk: list[int]) -> tuple[Any, ...]:
+        return (str(policy_path), chunk, max_steps, 1, sampler_steps, recording, act_steps)
+
     results: list[dict[str, Any]] = []
     with ProgressBar("eval", total=episodes, quiet=quiet) as bar:
         if len(chunks) == 1:
             for s in seeds:
-                results.extend(json.loads(_rollouts(str(policy_path), [s], max_steps, 1, sampler_steps, recording)))
+                results.extend(json.loads(_rollouts(*rollout_args([s]))))
                 bar.advance(1, status=f"success {sum(r['success'] for r in results)}/{len(results)}")
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(len(chunks)) as pool:
-                args = [(str(policy_path), c, max_steps, 1, sampler_steps, recording) for c in chunks]
-                pending = [pool.apply_async(_rollouts, a) for a in args]
+                pending = [pool.apply_async(_rollouts, rollout_args(c)) for c in chunks]
                 for job in pending:
                     part = json.loads(job.get())
                     results.extend(part)
                     bar.advance(len(part), status=f"success {sum(r['success'] for r in results)}/{len(results)}")
     results.sort(key=lambda r: r["seed"])
     rows = [row for r in results for row in r.pop("plan_inputs", [])]
-    report = summarize(meta, results, policy_path, time.time() - started, sampler_override=sampler_steps)
-    default_name = "eval.json" if sampler_steps is None else steps_report_name(sampler_steps)
+    report = summarize(
+        meta, results, policy_path, time.time() - started, sampler_override=sampler_steps, act_override=act_steps
+    )
+    default_name = override_report_name(sampler_steps, act_steps)
     out_path = out if out is not None else (target / default_name if target.is_dir() else None)
     if out_path is not None:
         atomic_write_json(out_path, report)
@@ -239,6 +254,7 @@ def summarize(
     policy_path: Path,
     seconds: float,
     sampler_override: int | None = None,
+    act_override: int | None = None,
 ) -> dict[str, Any]:
     n = len(results)
     successes = sum(r["success"] for r in results)
@@ -264,6 +280,8 @@ def summarize(
         "network_calls_per_plan": calls,
         "sampler": sampler,
         "sampler_steps_override": sampler_override,  # None: the policy's own sampler
+        "act_steps": act_steps_for(meta, act_override),
+        "act_steps_override": act_override,  # None: the recipe's horizon.act
         "latency_ms": {
             "p50": float(np.percentile(plan_ms, 50)),
             "p99": float(np.percentile(plan_ms, 99)),

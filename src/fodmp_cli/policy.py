@@ -61,6 +61,17 @@ def sampler_with_steps(meta: Mapping[str, Any], steps: int | None) -> dict[str, 
     return sampler
 
 
+def act_steps_for(meta: Mapping[str, Any], act_steps: int | None = None) -> int:
+    """Steps of each plan to execute before replanning: the recipe's ``horizon.act``, or ``act_steps`` if given.
+    Only an execution choice (training never reads it), so any count from 1 to the plan's length is valid."""
+    if act_steps is None:
+        return int(meta["horizon"]["act"])
+    pred = int(meta["horizon"]["pred"])
+    if not 1 <= act_steps <= pred:
+        raise UserError(f"act steps {act_steps}: a plan of this policy has {pred} steps, so execute 1 to {pred}")
+    return int(act_steps)
+
+
 def sampler_network_calls(kind: str, sampler: Mapping[str, Any]) -> int:
     """Network evaluations per plan: a teacher's ODE solver calls; a student's consistency steps, each one
     preceded by a teacher estimate where the student reads the teacher's estimate of noise."""
@@ -75,11 +86,18 @@ def sampler_network_calls(kind: str, sampler: Mapping[str, Any]) -> int:
 class Policy:
     """Plans from a window of observations and the decoder's initial state.
 
-    ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`).
+    ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`); ``act_steps``
+    the recipe's ``horizon.act``, how many steps of each plan a controller executes before it replans (see
+    :func:`act_steps_for`).
     """
 
     def __init__(
-        self, meta: dict[str, Any], tensors: Mapping[str, torch.Tensor], seed: int = 0, sampler_steps: int | None = None
+        self,
+        meta: dict[str, Any],
+        tensors: Mapping[str, torch.Tensor],
+        seed: int = 0,
+        sampler_steps: int | None = None,
+        act_steps: int | None = None,
     ) -> None:
         from fodmp_cli.denoiser import build_denoiser
 
@@ -104,7 +122,7 @@ class Policy:
         self.model.eval()
         self.obs_steps = int(meta["horizon"]["obs"])
         self.pred_steps = int(meta["horizon"]["pred"])
-        self.act_steps = int(meta["horizon"]["act"])
+        self.act_steps = act_steps_for(meta, act_steps)
         self.dt = float(meta["control_dt"])
         self.dof = int(meta["model"]["dof"])
         self.obs_dim = int(meta["model"]["obs_dim"])
@@ -120,9 +138,11 @@ class Policy:
         self._traj_offset, self._traj_scale = f32(norm.offsets["traj"]), f32(norm.scales["traj"])
 
     @classmethod
-    def from_file(cls, path: Path, seed: int = 0, sampler_steps: int | None = None) -> Policy:
+    def from_file(
+        cls, path: Path, seed: int = 0, sampler_steps: int | None = None, act_steps: int | None = None
+    ) -> Policy:
         meta = read_policy_metadata(path)
-        return cls(meta, load_policy_tensors(path), seed=seed, sampler_steps=sampler_steps)
+        return cls(meta, load_policy_tensors(path), seed=seed, sampler_steps=sampler_steps, act_steps=act_steps)
 
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(seed)

@@ -27,6 +27,15 @@ def eval_command(
             "consistency steps); the report defaults to RUN_DIR/eval-steps{N}.json",
         ),
     ] = None,
+    act_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--act-steps",
+            min=1,
+            help="execute this many steps of each plan before replanning, instead of the recipe's horizon.act "
+            "(1 to the plan's length); the report defaults to RUN_DIR/eval-act{A}.json",
+        ),
+    ] = None,
     out: Annotated[Path | None, typer.Option("--out", help="write the report here (default RUN_DIR/eval.json)")] = None,
     record_inputs: Annotated[
         Path | None,
@@ -55,13 +64,14 @@ def eval_command(
         quiet=quiet,
         sampler_steps=sampler_steps,
         record_inputs=record_inputs,
+        act_steps=act_steps,
     )
     lat = report["latency_ms"]
     text = (
         f"{report['method']} on {report['env']}: success {report['success_rate']:.1%} "
         f"(95% CI {report['success_ci95'][0]:.1%}-{report['success_ci95'][1]:.1%}) over {report['episodes']} episodes, "
         f"mean score {report['mean_score']:.3f}, plan latency p50 {lat['p50']:.2f} ms / p99 {lat['p99']:.2f} ms "
-        f"({report['network_calls_per_plan']} network calls)"
+        f"({report['network_calls_per_plan']} network calls, {report['act_steps']} steps of each plan executed)"
     )
     emit(report, as_json, text)
 
