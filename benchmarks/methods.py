@@ -81,7 +81,8 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
                 max_steps=recipe.eval.max_steps,
                 quiet=args.quiet,
                 sampler_steps=sampler_steps,
-            )  # writes run_dir/eval.json (or eval-steps1.json), which table.row() reads
+                act_steps=args.act_steps,
+            )  # writes run_dir/eval.json (or eval-steps1.json, eval-act{A}.json), which table.row() reads
             rows.append(
                 {
                     **report_row(Path(report["written_to"])),
@@ -107,11 +108,22 @@ def main() -> None:
         default=True,
         help="also evaluate each teacher at one sampler step: what distillation has to beat",
     )
+    parser.add_argument(
+        "--act-steps",
+        type=int,
+        default=None,
+        help="evaluate every method executing this many steps of each plan (default: each recipe's horizon.act)",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
+    if args.act_steps is not None:  # refused before any stage runs, not after the training it would waste
+        for path in args.recipes:
+            pred = load_recipe(path, args.set or []).horizon.pred
+            if not 1 <= args.act_steps <= pred:
+                parser.error(f"--act-steps {args.act_steps}: {path} plans {pred} steps, so execute 1 to {pred}")
     started = time.time()
     rows = [row for path in args.recipes for row in one_recipe(path, args)]
-    result = {"rows": rows, "seconds": time.time() - started, "overrides": args.set or []}
+    result = {"rows": rows, "seconds": time.time() - started, "overrides": args.set or [], "act_steps": args.act_steps}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
     args.out.with_suffix(".md").write_text(markdown(rows) + "\n")
