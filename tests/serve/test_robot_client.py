@@ -17,7 +17,7 @@ from serve_support import RECIPE, free_port, tiny_student
 from fodmp_cli import registry
 from fodmp_cli.artifacts import file_sha256
 from fodmp_cli.cli import main
-from fodmp_cli.errors import StageError
+from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.policy import Policy, RecedingHorizonController
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.serve.executor import ActivePlan, PlanExecutor
@@ -61,11 +61,13 @@ def make_robot(endpoint: str, **overrides: Any) -> Robot:
     )
 
 
-def eval_controller_commands(student: Path, seed: int, steps: int) -> tuple[list[np.ndarray], list[int]]:
+def eval_controller_commands(
+    student: Path, seed: int, steps: int, act_steps: int | None = None
+) -> tuple[list[np.ndarray], list[int]]:
     """What fodmp eval's RecedingHorizonController commands in one episode, with the robot's per-request seeds."""
     recipe = load_recipe(RECIPE)
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
-    policy = Policy.from_file(student)
+    policy = Policy.from_file(student, act_steps=act_steps)
     plan, count = policy.plan, [0]
 
     def seeded_plan(*args: Any) -> Any:
@@ -102,6 +104,19 @@ def test_lockstep_robot_executes_exactly_what_the_eval_controller_would(endpoint
     assert report["ticks"] == {"total": 40, "missed": 0, "held": 0}
     assert report["plans"]["used"] == 5 and report["plans"]["requested"] == 5
     assert report["plan_index_at_use"]["max"] == 0  # lockstep: every plan starts at its first point
+    assert report["act_steps"] == 8 and report["act_steps_override"] is None
+
+
+def test_robot_act_steps_override_the_served_horizon(endpoint: str, student: Path) -> None:
+    """--act-steps 3 on the robot executes what fodmp eval --act-steps 3 would, seam for seam."""
+    robot = make_robot(endpoint, lockstep=True, max_steps=20, seed=1_000_004, act_steps=3)
+    report = robot.run()
+    commanded, seams = eval_controller_commands(student, 1_000_004, 20, act_steps=3)
+    np.testing.assert_array_equal(np.asarray(robot.traces[0].commanded), np.asarray(commanded))
+    assert robot.traces[0].seams == seams == list(range(0, 20, 3))
+    assert report["act_steps"] == report["act_steps_override"] == 3 and report["plans"]["used"] == 7
+    with pytest.raises(UserError, match="has 16 steps, so execute 1 to 16"):
+        make_robot(endpoint, lockstep=True, max_steps=5, act_steps=17).run()
 
 
 def test_realtime_robot_indexes_each_plan_by_ticks_since_its_request(endpoint: str) -> None:

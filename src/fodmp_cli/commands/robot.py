@@ -82,6 +82,15 @@ def robot_command(
             "state predicted for its start (0: from the state when sent)",
         ),
     ] = 1,
+    act_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--act-steps",
+            min=1,
+            help="execute this many steps of each plan before the next takes over; default: the served "
+            "policy's horizon.act",
+        ),
+    ] = None,
     request_timeout: Annotated[
         float | None, typer.Option("--request-timeout", min=0.001, help="seconds; default: one plan horizon")
     ] = None,
@@ -119,6 +128,7 @@ def robot_command(
         realtime_factor=realtime_factor,
         lockstep=lockstep,
         lead_ticks=lead_ticks,
+        act_steps=act_steps,
         request_timeout_s=request_timeout,
         start_timeout_s=start_timeout,
         quiet=quiet,

@@ -34,6 +34,7 @@ import numpy as np
 
 from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.evaluate import EpisodeOutcome, smoothness, wilson_interval
+from fodmp_cli.policy import act_steps_for
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.executor import ActivePlan, EpisodeTrace, PlanExecutor
 from fodmp_cli.serve.plan_client import Outcome, PlanClient, SentRequest, fetch_info
@@ -57,6 +58,8 @@ class RobotSettings:
     #: ask for each plan this many ticks before it starts, from the commanded state predicted for its start
     #: (0: the plan starts at the tick its request is sent, from the state then, as fodmp eval's controller)
     lead_ticks: int = 1
+    #: steps of each plan to execute before the next one takes over; default: the served policy's horizon.act
+    act_steps: int | None = None
     quiet: bool = False
 
 
@@ -168,7 +171,7 @@ class Robot:
                 )
             self.info = info
             horizon = info["horizon"]
-            self.pred_steps, self.act_steps = int(horizon["pred"]), int(horizon["act"])
+            self.pred_steps, self.act_steps = int(horizon["pred"]), act_steps_for(info, settings.act_steps)
             self.dt = float(info["control_dt"])
             self.tick_s = self.dt / settings.realtime_factor
             timeout = settings.request_timeout_s or max(self.pred_steps * self.tick_s, 0.05)
@@ -396,6 +399,8 @@ class Robot:
             "tick_ms": self.tick_s * 1000.0,
             "initial_state": self.info["initial_state"],  # where each plan's y0, dy0 came from
             "lead_ticks": 0 if settings.lockstep else settings.lead_ticks,
+            "act_steps": self.act_steps,
+            "act_steps_override": settings.act_steps,  # None: the served policy's horizon.act
             "episodes": n,
             "seeds": [e["seed"] for e in episodes],
             "success_rate": successes / n if n else 0.0,
