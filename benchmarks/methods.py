@@ -20,8 +20,10 @@ from pathlib import Path
 
 from fodmp_cli.collect import collect
 from fodmp_cli.distill import distill
+from fodmp_cli.errors import UserError
 from fodmp_cli.evaluate import evaluate
 from fodmp_cli.pipeline import run_stage, stage_keys
+from fodmp_cli.policy import act_steps_for
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.teacher import train_teacher
 from table import markdown
@@ -118,9 +120,11 @@ def main() -> None:
     args = parser.parse_args()
     if args.act_steps is not None:  # refused before any stage runs, not after the training it would waste
         for path in args.recipes:
-            pred = load_recipe(path, args.set or []).horizon.pred
-            if not 1 <= args.act_steps <= pred:
-                parser.error(f"--act-steps {args.act_steps}: {path} plans {pred} steps, so execute 1 to {pred}")
+            horizon = load_recipe(path, args.set or []).horizon.model_dump()
+            try:
+                act_steps_for({"horizon": horizon}, args.act_steps)
+            except UserError as exc:
+                parser.error(f"{path}: {exc}")
     started = time.time()
     rows = [row for path in args.recipes for row in one_recipe(path, args)]
     result = {"rows": rows, "seconds": time.time() - started, "overrides": args.set or [], "act_steps": args.act_steps}

@@ -16,15 +16,16 @@ data:
 horizon:
   obs: 2
   pred: 16
-  # Diffusion Policy's setting, kept so the README's Push-T table describes this recipe. Every method does better
-  # executing 3-4 steps: `fodmp eval RUN --act-steps 4` (README, "Push-T: how many steps of each plan to execute").
+  # Diffusion Policy's setting, kept so the README's Push-T table describes this recipe. Every policy measured reads
+  # higher executing 4 steps, DP 90% and FODMP 80% against 83% and 72%: `fodmp eval RUN --act-steps 4` (README,
+  # "Push-T: how many steps of each plan to execute").
   act: 8
 eval:
   episodes: 100
 # Sized for a 2-core CPU: ~13 optimizer steps/s on one thread, so ~20 minutes of teacher training.
 # No regularisation on purpose: `--set teacher.network.dropout=0.05` makes a better MPD (86% against 77%, 300 seeds)
-# and, evaluated with --act-steps 4, a better one-call student (85-87% against 80%), but a worse DP (72% against 83%,
-# act 8), and benchmarks/methods.py trains DP from this same section (README, "A stronger Push-T teacher").
+# and, evaluated with --act-steps 4, a better one-call student (87% after 9000 distillation steps, 85% after 3000,
+# against 80%), but a worse DP (72% against 83%, act 8), and benchmarks/methods.py trains DP from this section.
 teacher:
   steps: 15000
   batch_size: 256

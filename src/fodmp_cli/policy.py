@@ -68,7 +68,7 @@ def act_steps_for(meta: Mapping[str, Any], act_steps: int | None = None) -> int:
         return int(meta["horizon"]["act"])
     pred = int(meta["horizon"]["pred"])
     if not 1 <= act_steps <= pred:
-        raise UserError(f"act steps {act_steps}: a plan of this policy has {pred} steps, so execute 1 to {pred}")
+        raise UserError(f"--act-steps {act_steps}: a plan of this policy has {pred} steps, so execute 1 to {pred}")
     return int(act_steps)
 
 

@@ -165,7 +165,7 @@ def test_two_robots_at_once(endpoint: str) -> None:
 
 def test_robot_cli_prints_success_and_latency_json(endpoint: str, capsys: pytest.CaptureFixture[str]) -> None:
     args = ["robot", str(RECIPE), "--zenoh", "--connect", endpoint, "--key", KEY, "--episodes", "1"]
-    code = main([*args, "--max-steps", "16", "--realtime-factor", "4", "--json", "--quiet"])
+    code = main([*args, "--max-steps", "16", "--realtime-factor", "4", "--act-steps", "4", "--json", "--quiet"])
     out = capsys.readouterr().out
     assert code == 0, out
     report = json.loads(out)
@@ -173,8 +173,16 @@ def test_robot_cli_prints_success_and_latency_json(endpoint: str, capsys: pytest
     assert {"request_to_reply", "server_compute", "plan_age_at_use"} <= set(report["latency_ms"])
     assert set(report["ticks"]) == {"total", "missed", "held"}
     assert report["model_sha256"] and report["realtime_factor"] == 4.0
+    assert report["act_steps"] == report["act_steps_override"] == 4  # the flag reaches the robot
     assert list(report["scores_by_seed"]) == [str(s) for s in report["seeds"]]
     assert list(report["scores_by_seed"].values()) == [report["mean_score"]]  # one episode
+
+
+def test_robot_cli_refuses_act_steps_longer_than_the_recipes_plans(capsys: pytest.CaptureFixture[str]) -> None:
+    """Refused from the recipe before any connection: no server listens at this port, and none is waited for."""
+    args = ["robot", str(RECIPE), "--zenoh", "--connect", f"tcp/127.0.0.1:{free_port()}", "--key", KEY]
+    assert main([*args, "--act-steps", "17", "--start-timeout", "30", "--quiet"]) == 2
+    assert "--act-steps 17: a plan of this policy has 16 steps" in capsys.readouterr().err
 
 
 def test_robot_refuses_a_server_trained_for_another_env(endpoint: str, capsys: pytest.CaptureFixture[str]) -> None:

@@ -36,7 +36,10 @@ def eval_command(
             "(1 to the plan's length); the report defaults to RUN_DIR/eval-act{A}.json",
         ),
     ] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="write the report here (default RUN_DIR/eval.json)")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="write the report here (default RUN_DIR/eval.json, or an override's name above)"),
+    ] = None,
     record_inputs: Annotated[
         Path | None,
         typer.Option(

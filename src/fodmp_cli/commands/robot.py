@@ -35,7 +35,7 @@ def _text(report: dict[str, Any]) -> str:
             f"robot ({report['mode']}, realtime factor {report['realtime_factor']:g}) on {report['env']} against "
             f"{report['method']} {report['kind']}: success {report['success_rate']:.1%} "
             f"(95% CI {report['success_ci95'][0]:.1%}-{report['success_ci95'][1]:.1%}) "
-            f"over {report['episodes']} episodes",
+            f"over {report['episodes']} episodes, {report['act_steps']} steps of each plan executed",
             f"  request-to-reply p50 {ms(lat['request_to_reply'], 'p50')} p99 {ms(lat['request_to_reply'], 'p99')}, "
             f"server compute p50 {ms(lat['server_compute'], 'p50')}, plan age at use p50 "
             f"{ms(lat['plan_age_at_use'], 'p50')} p99 {ms(lat['plan_age_at_use'], 'p99')}",
@@ -107,12 +107,15 @@ def robot_command(
     """
     from fodmp_cli import registry
     from fodmp_cli.cli import emit
+    from fodmp_cli.policy import act_steps_for
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.serve.robot import Robot, RobotSettings
     from fodmp_cli.serve.zenoh_config import ZenohSettings, build_config, tls_from_flags
 
     require_zenoh(zenoh_flag)
     loaded = load_recipe(recipe, overrides or [])
+    if act_steps is not None:  # the served policy's horizon decides in the end; the recipe's catches typos now
+        act_steps_for({"horizon": loaded.horizon.model_dump()}, act_steps)
     serve = loaded.serve
     tls = tls_from_flags(tls_root_ca, tls_cert, tls_key, tls_mutual, serve.tls)
     endpoints = tuple(connect or ()) or (() if zenoh_config is not None else tuple(serve.connect or serve.listen))
