@@ -120,9 +120,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.act_steps is not None:  # refused before any stage runs, not after the training it would waste
         for path in args.recipes:
-            horizon = load_recipe(path, args.set or []).horizon.model_dump()
             try:
-                act_steps_for({"horizon": horizon}, args.act_steps)
+                act_steps_for(load_recipe(path, args.set or []).horizon.model_dump(), args.act_steps)
             except UserError as exc:
                 parser.error(f"{path}: {exc}")
     started = time.time()

@@ -40,12 +40,12 @@ def test_sampler_steps_override_and_its_limits() -> None:
 
 
 def test_act_steps_override_and_its_limits() -> None:
-    meta = {"horizon": {"obs": 2, "pred": 16, "act": 8}}
-    assert act_steps_for(meta) == 8  # the recipe's horizon.act
-    assert act_steps_for(meta, 1) == 1 and act_steps_for(meta, 16) == 16  # replan every step .. run whole plans
+    horizon = {"obs": 2, "pred": 16, "act": 8}
+    assert act_steps_for(horizon) == 8  # the recipe's horizon.act
+    assert act_steps_for(horizon, 1) == 1 and act_steps_for(horizon, 16) == 16  # replan every step .. whole plans
     for bad in (0, 17):
         with pytest.raises(UserError, match="has 16 steps, so execute 1 to 16"):
-            act_steps_for(meta, bad)
+            act_steps_for(horizon, bad)
 
 
 def test_plan_inputs_are_checked_for_shape_and_finiteness() -> None:

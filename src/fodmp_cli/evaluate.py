@@ -188,7 +188,7 @@ def evaluate(
     policy_path = resolve_policy_path(target)
     meta = read_policy_metadata(policy_path)
     meta = {**meta, "sampler": sampler_with_steps(meta, sampler_steps)}
-    act_steps_for(meta, act_steps)  # an out-of-range count is refused here, before any rollout
+    act_steps_for(meta["horizon"], act_steps)  # an out-of-range count is refused here, before any rollout
     seeds = [seed + i for i in range(episodes)]
     overlap = sorted(set(seeds) & set(meta.get("dataset_seeds", [])))
     if overlap:
@@ -280,7 +280,7 @@ def summarize(
         "network_calls_per_plan": calls,
         "sampler": sampler,
         "sampler_steps_override": sampler_override,  # None: the policy's own sampler
-        "act_steps": act_steps_for(meta, act_override),
+        "act_steps": act_steps_for(meta["horizon"], act_override),
         "act_steps_override": act_override,  # None: the recipe's horizon.act
         "latency_ms": {
             "p50": float(np.percentile(plan_ms, 50)),

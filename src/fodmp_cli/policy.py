@@ -61,12 +61,13 @@ def sampler_with_steps(meta: Mapping[str, Any], steps: int | None) -> dict[str, 
     return sampler
 
 
-def act_steps_for(meta: Mapping[str, Any], act_steps: int | None = None) -> int:
-    """Steps of each plan to execute before replanning: the recipe's ``horizon.act``, or ``act_steps`` if given.
-    Only an execution choice (training never reads it), so any count from 1 to the plan's length is valid."""
+def act_steps_for(horizon: Mapping[str, Any], act_steps: int | None = None) -> int:
+    """Steps of each plan to execute before replanning: ``horizon["act"]`` (a recipe's, a policy file's or a
+    served policy's ``horizon``), or ``act_steps`` if given. Only an execution choice (training never reads it), so
+    any count from 1 to the plan's length ``horizon["pred"]`` is valid."""
     if act_steps is None:
-        return int(meta["horizon"]["act"])
-    pred = int(meta["horizon"]["pred"])
+        return int(horizon["act"])
+    pred = int(horizon["pred"])
     if not 1 <= act_steps <= pred:
         raise UserError(f"--act-steps {act_steps}: a plan of this policy has {pred} steps, so execute 1 to {pred}")
     return int(act_steps)
@@ -122,7 +123,7 @@ class Policy:
         self.model.eval()
         self.obs_steps = int(meta["horizon"]["obs"])
         self.pred_steps = int(meta["horizon"]["pred"])
-        self.act_steps = act_steps_for(meta, act_steps)
+        self.act_steps = act_steps_for(meta["horizon"], act_steps)
         self.dt = float(meta["control_dt"])
         self.dof = int(meta["model"]["dof"])
         self.obs_dim = int(meta["model"]["obs_dim"])

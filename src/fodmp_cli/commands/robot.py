@@ -115,7 +115,7 @@ def robot_command(
     require_zenoh(zenoh_flag)
     loaded = load_recipe(recipe, overrides or [])
     if act_steps is not None:  # the served policy's horizon decides in the end; the recipe's catches typos now
-        act_steps_for({"horizon": loaded.horizon.model_dump()}, act_steps)
+        act_steps_for(loaded.horizon.model_dump(), act_steps)
     serve = loaded.serve
     tls = tls_from_flags(tls_root_ca, tls_cert, tls_key, tls_mutual, serve.tls)
     endpoints = tuple(connect or ()) or (() if zenoh_config is not None else tuple(serve.connect or serve.listen))

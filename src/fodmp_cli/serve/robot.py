@@ -171,7 +171,7 @@ class Robot:
                 )
             self.info = info
             horizon = info["horizon"]
-            self.pred_steps, self.act_steps = int(horizon["pred"]), act_steps_for(info, settings.act_steps)
+            self.pred_steps, self.act_steps = int(horizon["pred"]), act_steps_for(horizon, settings.act_steps)
             self.dt = float(info["control_dt"])
             self.tick_s = self.dt / settings.realtime_factor
             timeout = settings.request_timeout_s or max(self.pred_steps * self.tick_s, 0.05)
