@@ -18,12 +18,13 @@ import sys
 import time
 from pathlib import Path
 
+from fodmp_cli.artifacts import read_policy_metadata
 from fodmp_cli.collect import collect
 from fodmp_cli.distill import distill
 from fodmp_cli.errors import UserError
-from fodmp_cli.evaluate import evaluate
-from fodmp_cli.pipeline import run_stage, stage_keys
-from fodmp_cli.policy import act_steps_for
+from fodmp_cli.evaluate import evaluate, resolve_policy_path
+from fodmp_cli.pipeline import earlier_stage_keys, run_stage, stage_keys
+from fodmp_cli.policy import act_steps_for, recipe_act_override
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.teacher import train_teacher
 from table import markdown
@@ -32,7 +33,9 @@ from table import row as report_row
 DECODERS = {"chunk": ("dp", "manicm"), "prodmp": ("mpd", "fodmp")}
 
 
-def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
+def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) -> list[dict]:
+    """The four methods on ``path``'s task; DP and ManiCM-style from ``dp_path`` where given (a recipe of its own,
+    e.g. without the ProDMP recipe's dropout), else from ``path`` with the chunk decoder."""
     rows = []
     base = load_recipe(path, args.set or [])
     data_path = base.path(base.data.path)
@@ -43,6 +46,7 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
         args.quiet,
         lambda resume: collect(base, resume=resume, quiet=args.quiet),
         adopt_unstamped=True,
+        aliases=earlier_stage_keys(base)["collect"],
     )
     for decoder, (teacher_name, student_name) in DECODERS.items():
         overrides = [
@@ -51,8 +55,8 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
             f"teacher.run_dir=runs/{{name}}/{teacher_name}",
             f"distill.run_dir=runs/{{name}}/{student_name}",
         ]
-        recipe = load_recipe(path, overrides)
-        keys = stage_keys(recipe)
+        recipe = load_recipe(dp_path if decoder == "chunk" and dp_path else path, overrides)
+        keys, aliases = stage_keys(recipe), earlier_stage_keys(recipe)
         teacher_dir, student_dir = recipe.path(recipe.teacher.run_dir), recipe.path(recipe.distill.run_dir)
         t0 = time.time()
         run_stage(
@@ -61,6 +65,7 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
             keys["train-teacher"],
             args.quiet,
             lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=args.quiet),
+            aliases=aliases["train-teacher"],
         )
         t1 = time.time()
         run_stage(
@@ -69,12 +74,16 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
             keys["distill"],
             args.quiet,
             lambda resume, r=recipe: distill(r, resume=resume, quiet=args.quiet),
+            aliases=aliases["distill"],
         )
         t2 = time.time()
         evaluations = [("teacher", teacher_dir, t1 - t0, None), ("student", student_dir, t2 - t1, None)]
         if args.one_step_teacher:
             evaluations.insert(1, ("teacher@1", teacher_dir, 0.0, 1))
         for label, run_dir, seconds, sampler_steps in evaluations:
+            # Each recipe's horizon.act, whatever act a reused policy was trained under (training never reads it).
+            policy_horizon = read_policy_metadata(resolve_policy_path(run_dir))["horizon"]
+            act_steps = args.act_steps or recipe_act_override(recipe.horizon.act, policy_horizon)
             report = evaluate(
                 run_dir,
                 episodes=args.episodes,
@@ -83,7 +92,7 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
                 max_steps=recipe.eval.max_steps,
                 quiet=args.quiet,
                 sampler_steps=sampler_steps,
-                act_steps=args.act_steps,
+                act_steps=act_steps,
             )  # writes run_dir/eval.json (or eval-steps1.json, eval-act{A}.json), which table.row() reads
             rows.append(
                 {
@@ -97,9 +106,21 @@ def one_recipe(path: str, args: argparse.Namespace) -> list[dict]:
     return rows
 
 
+def _data_of(path: str, args: argparse.Namespace) -> list:
+    """What every method of a comparison must share: the task, its dataset and the horizon."""
+    resolved = load_recipe(path, args.set or []).resolved()
+    return [resolved[k] for k in ("name", "seed", "env", "data", "horizon", "eval")]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--recipes", nargs="+", required=True)
+    parser.add_argument(
+        "--dp-recipes",
+        nargs="+",
+        help="one per --recipes entry, in order: the recipe DP and ManiCM-style are trained from (its own teacher "
+        "section, e.g. recipes/pusht-dp.yaml); default: each --recipes entry with the chunk decoder",
+    )
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--set", action="append", help="recipe override applied to every recipe")
@@ -118,6 +139,16 @@ def main() -> None:
     )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
+    dp_recipes = args.dp_recipes or [None] * len(args.recipes)
+    if len(dp_recipes) != len(args.recipes):
+        parser.error(f"--dp-recipes names {len(dp_recipes)} recipes for {len(args.recipes)} --recipes")
+    for path, dp_path in zip(args.recipes, dp_recipes, strict=True):
+        try:
+            same_data = dp_path is None or _data_of(dp_path, args) == _data_of(path, args)
+        except UserError as exc:
+            parser.error(str(exc))
+        if not same_data:
+            parser.error(f"{dp_path}: its env, data and horizon differ from {path}'s; the methods must share them")
     if args.act_steps is not None:  # refused before any stage runs, not after the training it would waste
         for path in args.recipes:
             try:
@@ -125,8 +156,14 @@ def main() -> None:
             except UserError as exc:
                 parser.error(f"{path}: {exc}")
     started = time.time()
-    rows = [row for path in args.recipes for row in one_recipe(path, args)]
-    result = {"rows": rows, "seconds": time.time() - started, "overrides": args.set or [], "act_steps": args.act_steps}
+    rows = [row for path, dp in zip(args.recipes, dp_recipes, strict=True) for row in one_recipe(path, args, dp)]
+    result = {
+        "rows": rows,
+        "seconds": time.time() - started,
+        "overrides": args.set or [],
+        "act_steps": args.act_steps,
+        "dp_recipes": args.dp_recipes,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
     args.out.with_suffix(".md").write_text(markdown(rows) + "\n")

@@ -20,9 +20,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from fodmp_cli.artifacts import read_policy_metadata
 from fodmp_cli.collect import collect
-from fodmp_cli.evaluate import evaluate
-from fodmp_cli.pipeline import run_stage, stage_keys
+from fodmp_cli.evaluate import evaluate, resolve_policy_path
+from fodmp_cli.pipeline import earlier_stage_keys, run_stage, stage_keys
+from fodmp_cli.policy import recipe_act_override
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.teacher import train_teacher
 
@@ -88,6 +90,7 @@ def main() -> None:
             True,
             lambda resume, r=base: collect(r, resume=resume, quiet=True),
             adopt_unstamped=True,
+            aliases=earlier_stage_keys(base)["collect"],
         )
         speeds[base.name] = {f"{p}_process": throughput(path, data_path, args.throughput_steps, p) for p in (1, 2)}
         if args.throughput_only:
@@ -104,8 +107,12 @@ def main() -> None:
                 stage_keys(recipe)["train-teacher"],
                 True,
                 lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=True),
+                aliases=earlier_stage_keys(recipe)["train-teacher"],
             )
-            report = evaluate(run_dir, episodes=args.episodes, seed=recipe.eval.seed, workers=1, quiet=True)
+            act = recipe_act_override(recipe.horizon.act, read_policy_metadata(resolve_policy_path(run_dir))["horizon"])
+            report = evaluate(
+                run_dir, episodes=args.episodes, seed=recipe.eval.seed, workers=1, quiet=True, act_steps=act
+            )
             rows.append(
                 {
                     "recipe": recipe.name,

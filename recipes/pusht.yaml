@@ -16,26 +16,31 @@ data:
 horizon:
   obs: 2
   pred: 16
-  # Diffusion Policy's setting, kept so the README's Push-T table describes this recipe. Every policy measured reads
-  # higher executing 4 steps, DP 90% and FODMP 80% against 83% and 72%: `fodmp eval RUN --act-steps 4` (README,
-  # "Push-T: how many steps of each plan to execute").
-  act: 8
+  # Steps of each plan executed before replanning; an execution setting (training never reads it, so changing it
+  # re-runs only `fodmp run`'s evals). 4, not Diffusion Policy's 8: chosen on 300 seeds apart from the table's
+  # (1100000-), where every method read higher at 4 (DP 93% against 79%, FODMP 79% against 72%, MPD 83% against
+  # 82%), and it held on the table's seeds (README, "Push-T: how many steps of each plan to execute").
+  act: 4
 eval:
   episodes: 100
-# Sized for a 2-core CPU: ~13 optimizer steps/s on one thread, so ~20 minutes of teacher training.
-# No regularisation on purpose: `--set teacher.network.dropout=0.05` makes a better MPD (86% against 77%, 300 seeds)
-# and, evaluated with --act-steps 4, a better one-call student (87% after 9000 distillation steps, 85% after 3000,
-# against 80%), but a worse DP (72% against 83%, act 8), and benchmarks/methods.py trains DP from this section.
+# Sized for a 2-core CPU: ~13 optimizer steps/s on one thread, so ~20 minutes of teacher training and about an
+# hour of distillation. Figures below: act 4, 300 held-out seeds (1000000-), then 300 fresh ones (1100000-).
 teacher:
   steps: 15000
   batch_size: 256
   checkpoint_every: 1000
-  network: {kind: mlp, width: 512, depth: 3}
+  # Dropout 0.05 makes the better MPD, 90% against 83% without it (fresh: 93% against 83%), and the better one-call
+  # student, 87% against 80% (91% against 79%). DP reads a little lower with it (89% against 90%; 91% against
+  # 93%), so pusht-dp.yaml trains DP without it.
+  network: {kind: mlp, width: 512, depth: 3, dropout: 0.05}
   sampler: euler
   sampler_steps: 10
 distill:
-  steps: 3000
+  # 87% after 9000 steps against 85% after 3000 (fresh: 91% against 89%; neither gap significant).
+  steps: 9000
+  # The teacher's shape, initialised from its weights, without its dropout (the student measured above).
+  network: {kind: mlp, width: 512, depth: 3, dropout: 0.0}
   # The endpoint term (README, Distillation): 72% on 300 held-out seeds in one call, against 61% without it
-  # (MPD: 77%); jitter 0.2 read the same 72%, 0.05 70%, none 64%.
+  # (MPD: 77%; the recipe's settings before dropout and act 4); jitter 0.2 read the same 72%, 0.05 70%, none 64%.
   endpoint_weight: 1.0
   endpoint_obs_noise: 0.1

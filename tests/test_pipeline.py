@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from fodmp_cli.artifacts import read_policy_metadata
 from fodmp_cli.cli import main
 from fodmp_cli.data.plan_inputs import load_plan_inputs, save_plan_inputs
 from fodmp_cli.distill import _initialise_from, build_student, student_model_meta
-from fodmp_cli.pipeline import _stamp_path, stage_keys
+from fodmp_cli.pipeline import _stamp_path, earlier_stage_keys, read_stamp, run_stage, stage_keys
 from fodmp_cli.policy import Policy
 from fodmp_cli.recipe import load_recipe
 
@@ -233,6 +234,58 @@ def test_the_initialising_teacher_is_part_of_the_distill_key(tmp_path: Path) -> 
     assert keys[0]["distill"] != keys[1]["distill"] and keys[0]["train-teacher"] == keys[1]["train-teacher"]
 
 
+def test_the_execution_horizon_is_not_part_of_the_training_keys() -> None:
+    """horizon.act is how many steps of each plan run before a replan: no stage that trains reads it."""
+    default = stage_keys(load_recipe(RECIPE))
+    assert stage_keys(load_recipe(RECIPE, ["horizon.act=4"])) == default
+    for trained in ("horizon.obs=3", "horizon.pred=12"):
+        changed = stage_keys(load_recipe(RECIPE, [trained]))
+        assert changed["collect"] == default["collect"] and changed["train-teacher"] != default["train-teacher"]
+
+
+def _key_of_fodmp_0_1(recipe_path: str, overrides: list[str]) -> dict[str, str]:
+    """Stage keys as fodmp 0.1 wrote them in its stamps: the whole horizon section, act included, in the teacher's."""
+    recipe = load_recipe(recipe_path, overrides)
+    sections = {
+        "collect": ["seed", "env", "data.path", "data.episodes", "data.keep_failures"],
+        "train-teacher": ["data.val_fraction", "decoder", "horizon", "teacher"],
+        "distill": ["distill"],
+    }
+    keys, previous = {}, ""
+    for stage, names in sections.items():
+        previous = hashlib.sha256((previous + recipe.section_digest(names)).encode()).hexdigest()
+        keys[stage] = previous
+    return keys
+
+
+@pytest.mark.parametrize("stamped_act", [8, 4])
+def test_a_stage_stamped_by_fodmp_0_1_stays_current(tmp_path: Path, stamped_act: int) -> None:
+    """Upgrading must not retrain (and so delete) a stage's outputs because act left the key, whichever act the
+    stamp was made with; the stamp is rewritten with the current key."""
+    recipe = load_recipe(RECIPE)
+    output = tmp_path / "teacher"
+    output.mkdir()
+    (output / "policy.safetensors").write_bytes(b"trained for hours")
+    old = _key_of_fodmp_0_1(RECIPE, [f"horizon.act={stamped_act}"])["train-teacher"]
+    _stamp_path(output).write_text(json.dumps({"key": old, "complete": True, "result": {"steps": 7}}))
+    key = stage_keys(recipe)["train-teacher"]
+    assert old != key
+
+    def must_not_run(resume: bool) -> dict:
+        raise AssertionError("the stage ran again")
+
+    aliases = earlier_stage_keys(recipe)["train-teacher"]
+    result, how = run_stage("train-teacher", output, key, True, must_not_run, aliases=aliases)
+    assert (how, result) == ("skipped", {"steps": 7})
+    assert read_stamp(output) == {"key": key, "complete": True, "result": {"steps": 7}}
+    assert (output / "policy.safetensors").read_bytes() == b"trained for hours"
+    # An earlier key of other inputs is no alias: the stage runs again, from scratch.
+    other = _key_of_fodmp_0_1(RECIPE, ["teacher.steps=7"])["train-teacher"]
+    _stamp_path(output).write_text(json.dumps({"key": other, "complete": True, "result": {}}))
+    _, how = run_stage("train-teacher", output, key, True, lambda resume: {"resume": resume}, aliases=aliases)
+    assert how == "ran" and not (output / "policy.safetensors").exists()
+
+
 def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
     workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -252,6 +305,13 @@ def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
     stamp.write_text(json.dumps({**data, "complete": False}))
     fourth = cli_json(capsys, "run", RECIPE, "--set", "distill.steps=20")
     assert fourth["stages"]["distill"]["status"] == "resumed"
+    # Another execution horizon re-runs only the evals, which execute it without retraining either policy.
+    fifth = cli_json(capsys, "run", RECIPE, "--set", "distill.steps=20", "--set", "horizon.act=4")
+    assert [s["status"] for s in fifth["stages"].values()] == ["skipped", "skipped", "skipped"]
+    assert {rep["act_steps"] for rep in fifth["eval"].values()} == {4}
+    report = json.loads(Path("runs/metaworld-reach-tiny/student/eval.json").read_text())
+    assert report["act_steps"] == 4 and report["act_steps_override"] == 4  # the policy file still says 8
+    assert read_policy_metadata(Path("runs/metaworld-reach-tiny/student/policy.safetensors"))["horizon"]["act"] == 8
 
 
 def test_stage_errors_exit_2(

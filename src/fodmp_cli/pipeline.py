@@ -1,7 +1,8 @@
 """``fodmp run``: collect -> train-teacher -> distill -> eval, skipping stages whose outputs are current.
 
 Each stage's cache key is a digest of the recipe sections it depends on, chained through the stages
-before it (a changed ``env`` re-runs everything; a changed ``distill`` re-runs only distill and its eval).
+before it (a changed ``env`` re-runs everything; a changed ``distill`` re-runs only distill and its eval; a
+changed ``horizon.act`` only the evals, which execute it whatever act the policy was trained under).
 A stamp ``fodmp-stage.json`` beside each stage's output records the key when the stage starts and marks it
 complete when it ends, so an interrupted stage with an unchanged key resumes instead of restarting, and a
 stage whose key changed starts over from scratch (its old outputs are derived data and are replaced).
@@ -13,24 +14,31 @@ import hashlib
 import json
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
-from fodmp_cli.artifacts import atomic_write_json, file_sha256
+from fodmp_cli.artifacts import atomic_write_json, file_sha256, read_policy_metadata
 from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import Recipe
 
 STAMP = "fodmp-stage.json"
 #: recipe sections (or dotted fields) each stage depends on, besides the stages before it; data.workers is
-#: absent on purpose: the dataset does not depend on how many processes collected it
+#: absent on purpose: the dataset does not depend on how many processes collected it, and horizon.act because
+#: training never reads it (how many steps of each plan run before a replan is the evals' choice)
 STAGE_SECTIONS: dict[str, list[str]] = {
     "collect": ["seed", "env", "data.path", "data.episodes", "data.keep_failures"],
-    "train-teacher": ["data.val_fraction", "decoder", "horizon", "teacher"],
+    "train-teacher": ["data.val_fraction", "decoder", "horizon.obs", "horizon.pred", "teacher"],
     "distill": ["distill"],
 }
-#: an eval depends on the policy it scores (teacher or student) and the eval section
-EVAL_SECTIONS = ["eval"]
+#: keys of fodmp 0.1, whose teacher stage depended on the whole horizon section, act included; a stamp made with
+#: any act is as current as one made with the recipe's (see :func:`earlier_stage_keys`)
+_EARLIER_STAGE_SECTIONS: dict[str, list[str]] = {
+    **STAGE_SECTIONS,
+    "train-teacher": ["data.val_fraction", "decoder", "horizon", "teacher"],
+}
+#: an eval depends on the policy it scores (teacher or student), the eval section and the execution horizon
+EVAL_SECTIONS = ["eval", "horizon.act"]
 
 
 def _input_files_digest(recipe: Recipe, stage: str) -> str:
@@ -51,9 +59,26 @@ def _input_files_digest(recipe: Recipe, stage: str) -> str:
 
 
 def stage_keys(recipe: Recipe) -> dict[str, str]:
+    return _chained_keys(recipe, STAGE_SECTIONS, recipe.resolved())
+
+
+def earlier_stage_keys(recipe: Recipe) -> dict[str, set[str]]:
+    """Each stage's keys as fodmp 0.1 computed them, for every ``horizon.act`` from 1 to ``horizon.pred``: a
+    stamp carrying one of them is current (act was part of the teacher's key then, though training never read it),
+    so upgrading, or changing act, never retrains or deletes a stage's outputs."""
+    aliases: dict[str, set[str]] = {stage: set() for stage in STAGE_SECTIONS}
+    resolved = recipe.resolved()
+    for act in range(1, recipe.horizon.pred + 1):
+        resolved["horizon"]["act"] = act
+        for stage, key in _chained_keys(recipe, _EARLIER_STAGE_SECTIONS, resolved).items():
+            aliases[stage].add(key)
+    return aliases
+
+
+def _chained_keys(recipe: Recipe, sections_of: dict[str, list[str]], resolved: dict[str, Any]) -> dict[str, str]:
     keys, previous = {}, ""
-    for stage, sections in STAGE_SECTIONS.items():
-        digest = recipe.section_digest(sections) + _input_files_digest(recipe, stage)
+    for stage, sections in sections_of.items():
+        digest = recipe.section_digest(sections, resolved) + _input_files_digest(recipe, stage)
         previous = hashlib.sha256((previous + digest).encode()).hexdigest()
         keys[stage] = previous
     return keys
@@ -89,13 +114,19 @@ def run_stage(
     quiet: bool,
     body: Callable[[bool], dict[str, Any]],
     adopt_unstamped: bool = False,
+    aliases: Collection[str] = (),
 ) -> tuple[dict[str, Any], str]:
     """Run ``body(resume)`` unless ``output`` is complete for ``key``; returns (result, what happened).
 
     ``adopt_unstamped``: an existing output that ``fodmp run`` did not make is resumed rather than refused; only
     for stages whose resume itself verifies compatibility (collect refuses a store of another env or config).
+    ``aliases``: other keys that mean the same inputs (an earlier version's, :func:`earlier_stage_keys`); a stamp
+    carrying one is re-stamped with ``key`` and treated as ``key``'s.
     """
     stamp = read_stamp(output)
+    if stamp and stamp.get("key") != key and stamp.get("key") in aliases:
+        _write_stamp(output, key, complete=bool(stamp.get("complete")), result=stamp.get("result"))
+        stamp = read_stamp(output)
     if stamp is None and output.exists() and adopt_unstamped:
         _log(f"{name}: adopting existing {output} (resume checks it matches the recipe)", quiet)
         _write_stamp(output, key, complete=False)
@@ -124,7 +155,8 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
     from fodmp_cli import registry
     from fodmp_cli.collect import collect
     from fodmp_cli.distill import distill
-    from fodmp_cli.evaluate import evaluate
+    from fodmp_cli.evaluate import evaluate, resolve_policy_path
+    from fodmp_cli.policy import recipe_act_override
     from fodmp_cli.teacher import train_teacher
 
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
@@ -132,7 +164,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         raise UserError(
             f"fodmp run needs a single-task recipe; {recipe.env.name} names a suite: run each task's recipe"
         )
-    keys = stage_keys(recipe)
+    keys, aliases = stage_keys(recipe), earlier_stage_keys(recipe)
     data_path = recipe.path(recipe.data.path)
     teacher_dir = recipe.path(recipe.teacher.run_dir)
     student_dir = recipe.path(recipe.distill.run_dir)
@@ -148,6 +180,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         quiet,
         lambda resume: collect(recipe, resume=resume, quiet=quiet),
         adopt_unstamped=True,
+        aliases=aliases["collect"],
     )
     record("collect", result, how)
     result, how = run_stage(
@@ -156,6 +189,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         keys["train-teacher"],
         quiet,
         lambda resume: train_teacher(recipe, resume=resume, device=device, quiet=quiet),
+        aliases=aliases["train-teacher"],
     )
     record("train-teacher", result, how)
     result, how = run_stage(
@@ -164,6 +198,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         keys["distill"],
         quiet,
         lambda resume: distill(recipe, resume=resume, device=device, quiet=quiet),
+        aliases=aliases["distill"],
     )
     record("distill", result, how)
     evals = {}
@@ -178,6 +213,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
             evals[label] = previous
             continue
         _log(f"eval {label}: running -> {eval_path}", quiet)
+        policy_horizon = read_policy_metadata(resolve_policy_path(run_dir))["horizon"]
         rep = evaluate(
             run_dir,
             episodes=recipe.eval.episodes,
@@ -186,6 +222,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
             max_steps=recipe.eval.max_steps,
             out=None,
             quiet=quiet,
+            act_steps=recipe_act_override(recipe.horizon.act, policy_horizon),
         )
         rep["stage_key"] = stamp_key
         atomic_write_json(eval_path, rep)
@@ -200,6 +237,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
                 "success_ci95",
                 "mean_score",
                 "network_calls_per_plan",
+                "act_steps",
                 "latency_ms",
                 "smoothness",
             )

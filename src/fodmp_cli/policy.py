@@ -73,6 +73,13 @@ def act_steps_for(horizon: Mapping[str, Any], act_steps: int | None = None) -> i
     return int(act_steps)
 
 
+def recipe_act_override(recipe_act: int, policy_horizon: Mapping[str, Any]) -> int | None:
+    """What to pass as ``act_steps`` so a policy executes its recipe's ``horizon.act``: ``None`` where the policy
+    file records that act already (its report is then the stage's own), else the recipe's act, because a policy
+    trained under another act needs no retraining to execute this one (``fodmp run`` does not retrain it)."""
+    return None if int(policy_horizon["act"]) == recipe_act else act_steps_for(policy_horizon, recipe_act)
+
+
 def sampler_network_calls(kind: str, sampler: Mapping[str, Any]) -> int:
     """Network evaluations per plan: a teacher's ODE solver calls; a student's consistency steps, each one
     preceded by a teacher estimate where the student reads the teacher's estimate of noise."""

@@ -62,7 +62,12 @@ class DataSection(Section):
 class HorizonSection(Section):
     obs: int = Field(2, ge=1, description="observation steps the policy reads (T_obs)")
     pred: int = Field(16, ge=1, description="steps a plan predicts (T_pred)")
-    act: int = Field(8, ge=1, description="steps of a plan executed before replanning (T_act)")
+    act: int = Field(
+        8,
+        ge=1,
+        description="steps of a plan executed before replanning (T_act); an execution setting that training never "
+        "reads, so changing it re-runs only the evals",
+    )
 
     @model_validator(mode="after")
     def _act_within_pred(self) -> HorizonSection:
@@ -311,9 +316,10 @@ class Recipe(Section):
         out["decoder"] = {"name": self.decoder.name, **self.decoder_config.model_dump(mode="json")}
         return out
 
-    def section_digest(self, sections: Iterable[str]) -> str:
-        """SHA-256 over the resolved values of the named sections or dotted fields (stage cache keys)."""
-        resolved = self.resolved()
+    def section_digest(self, sections: Iterable[str], resolved: dict[str, Any] | None = None) -> str:
+        """SHA-256 over the resolved values of the named sections or dotted fields (stage cache keys);
+        ``resolved`` digests an edited copy of :meth:`resolved` instead (the keys of earlier versions)."""
+        resolved = self.resolved() if resolved is None else resolved
         chosen = {}
         for name in sorted(sections):
             value: Any = resolved

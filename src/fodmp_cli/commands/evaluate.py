@@ -32,8 +32,8 @@ def eval_command(
         typer.Option(
             "--act-steps",
             min=1,
-            help="execute this many steps of each plan before replanning, instead of the recipe's horizon.act "
-            "(1 to the plan's length); the report defaults to RUN_DIR/eval-act{A}.json",
+            help="execute this many steps of each plan before replanning, instead of the horizon.act the "
+            "policy was trained under (1 to the plan's length); the report defaults to RUN_DIR/eval-act{A}.json",
         ),
     ] = None,
     out: Annotated[
