@@ -17,6 +17,9 @@ teacher:
     depth: 1
 distill:
   steps: 30
+  network:  # the tiny teacher's shape (pusht.yaml names the full-size one)
+    width: 64
+    depth: 1
   batch_size: 32
   checkpoint_every: 15
   optim:

@@ -197,3 +197,15 @@ def test_cli_broken_recipe_exit_code_2_without_traceback(tmp_path: Path, fake_en
 def test_every_shipped_recipe_validates(path: Path) -> None:
     recipe = load_recipe(path)
     assert recipe.name and recipe.resolved()["env"]["name"] == recipe.env.name
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "recipes").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_student_starts_from_weights_of_its_shape(path: Path) -> None:
+    """A student network of another shape than its teacher's would start from scratch (README, Distillation):
+    a shipped recipe that names one names a teacher of its shape to initialise it (init_from) too."""
+    recipe = load_recipe(path)
+    student = recipe.distill.network
+    if student is None or recipe.distill.init_from is not None:
+        return
+    shape = ("kind", "width", "depth")
+    assert [getattr(student, k) for k in shape] == [getattr(recipe.teacher.network, k) for k in shape]
