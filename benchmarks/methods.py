@@ -106,10 +106,14 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
     return rows
 
 
-def _data_of(path: str, args: argparse.Namespace) -> list:
-    """What every method of a comparison must share: the task, its dataset and the horizon."""
+def _data_of(path: str, args: argparse.Namespace) -> dict:
+    """What every method of a comparison must share: the task, its dataset, the horizon and the eval seeds
+    (``data.workers`` and ``eval.workers`` only say how many processes did the work)."""
     resolved = load_recipe(path, args.set or []).resolved()
-    return [resolved[k] for k in ("name", "seed", "env", "data", "horizon", "eval")]
+    shared = {k: resolved[k] for k in ("name", "seed", "env", "horizon")}
+    shared["data"] = {k: v for k, v in resolved["data"].items() if k != "workers"}
+    shared["eval"] = {k: v for k, v in resolved["eval"].items() if k != "workers"}
+    return shared
 
 
 def main() -> None:
@@ -143,12 +147,15 @@ def main() -> None:
     if len(dp_recipes) != len(args.recipes):
         parser.error(f"--dp-recipes names {len(dp_recipes)} recipes for {len(args.recipes)} --recipes")
     for path, dp_path in zip(args.recipes, dp_recipes, strict=True):
+        if dp_path is None:
+            continue
         try:
-            same_data = dp_path is None or _data_of(dp_path, args) == _data_of(path, args)
+            theirs, ours = _data_of(dp_path, args), _data_of(path, args)
         except UserError as exc:
             parser.error(str(exc))
-        if not same_data:
-            parser.error(f"{dp_path}: its env, data and horizon differ from {path}'s; the methods must share them")
+        differing = [k for k in theirs if theirs[k] != ours[k]]
+        if differing:
+            parser.error(f"{dp_path}: its {', '.join(differing)} differ from {path}'s; the methods must share them")
     if args.act_steps is not None:  # refused before any stage runs, not after the training it would waste
         for path in args.recipes:
             try:

@@ -6,7 +6,9 @@ The goal "FODMP >= DP on average over tasks" weighs every task equally, whatever
 two reports are paired seed by seed (``paired.py``); the average gap is the mean of the per-task gaps, and, the
 tasks' seeds being independent, its variance is the sum of the per-task paired variances over the number of tasks
 squared. The script prints both averages, the gap with an approximate 95% interval (normal) and a two-sided
-p-value for "no gap on average". Each side must hold one report per task, the same tasks on both sides (a task is
+p-value for "no gap on average"; both are approximations, fair with tens of discordant seeds over the tasks, and
+absent where the outcomes have no spread at all (e.g. one task, 10/10 against 0/10).
+Each side must hold one report per task, the same tasks on both sides (a task is
 the env with its task or observation mode); ``--out`` writes the JSON.
 """
 
@@ -48,7 +50,7 @@ def average_gap(paths_a: list[Path], paths_b: list[Path]) -> dict[str, Any]:
     a, b = by_task(paths_a, "a"), by_task(paths_b, "b")
     if set(a) != set(b):
         missing = sorted(
-            f"{env} {task} (only in --{side})"
+            f"{env} {task} (only in --{side}: {x[(env, task)][0]})"
             for side, x, y in (("a", a, b), ("b", b, a))
             for env, task in set(x) - set(y)
         )
@@ -79,8 +81,9 @@ def average_gap(paths_a: list[Path], paths_b: list[Path]) -> dict[str, Any]:
         "average_a": sum(t["success_a"] for t in tasks) / count,
         "average_b": sum(t["success_b"] for t in tasks) / count,
         "average_difference": gap,
-        "average_difference_ci95": [gap - 1.96 * se, gap + 1.96 * se],
-        "p_value": normal_two_sided_p(gap / se) if se > 0 else (1.0 if gap == 0 else 0.0),
+        # With no spread (every task identical, or wholly one-sided) the normal approximation says nothing.
+        "average_difference_ci95": [gap - 1.96 * se, gap + 1.96 * se] if se > 0 or gap == 0 else None,
+        "p_value": normal_two_sided_p(gap / se) if se > 0 else (1.0 if gap == 0 else None),
         "per_task": tasks,
     }
 
@@ -106,10 +109,13 @@ def main() -> None:
         print(
             f"{t['env']} {t['task']}: {t['success_a']:.1%} vs {t['success_b']:.1%} on {t['seeds']} seeds ({gap:+.1%})"
         )
-    lo, hi = result["average_difference_ci95"]
+    spread = "no interval: the outcomes have no spread to judge it by; see paired.py per task)"
+    if result["p_value"] is not None:
+        lo, hi = result["average_difference_ci95"]
+        spread = f"{lo:+.2%} to {hi:+.2%}), p = {result['p_value']:.3g}"
     print(
         f"average over {result['tasks']} tasks: {result['average_a']:.2%} vs {result['average_b']:.2%}, difference "
-        f"{result['average_difference']:+.2%} ({lo:+.2%} to {hi:+.2%}), p = {result['p_value']:.3g}"
+        f"{result['average_difference']:+.2%} ({spread}"
     )
 
 

@@ -128,6 +128,8 @@ def main() -> None:
                     "wall_seconds_this_call": time.time() - t0,
                     "latency_ms": report["latency_ms"],
                     "network_calls_per_plan": report["network_calls_per_plan"],
+                    "act_steps": report["act_steps"],
+                    "act_steps_override": report["act_steps_override"],  # a reused teacher trained under another act
                 }
             )
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)

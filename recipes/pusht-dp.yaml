@@ -4,7 +4,7 @@ decoder:
   name: chunk
 teacher:
   run_dir: runs/{name}/dp
-  # Without pusht.yaml's dropout, which costs DP 1-2 points (89% against 90% at act 4; pusht.yaml's comments).
+  # Without pusht.yaml's dropout: with it DP read 1.7 and 2.0 points lower at act 4 (not significant; pusht.yaml).
   network: {dropout: 0.0}
 distill:
   run_dir: runs/{name}/manicm

@@ -17,9 +17,10 @@ horizon:
   obs: 2
   pred: 16
   # Steps of each plan executed before replanning; an execution setting (training never reads it, so changing it
-  # re-runs only `fodmp run`'s evals). 4, not Diffusion Policy's 8: chosen on 300 seeds apart from the table's
-  # (1100000-), where every method read higher at 4 (DP 93% against 79%, FODMP 79% against 72%, MPD 83% against
-  # 82%), and it held on the table's seeds (README, "Push-T: how many steps of each plan to execute").
+  # re-runs only `fodmp run`'s evals). 4, not Diffusion Policy's 8: chosen on the README table's 300 held-out seeds
+  # (DP 90% against 83%, FODMP 80% against 72%, MPD 83% against 77%), and it held on 300 fresh ones (1100000-: DP
+  # 93% against 79%, FODMP 79% against 72%, MPD 83% against 82%) (README, "Push-T: how many steps of each plan to
+  # execute").
   act: 4
 eval:
   episodes: 100
@@ -31,7 +32,7 @@ teacher:
   checkpoint_every: 1000
   # Dropout 0.05 makes the better MPD, 90% against 83% without it (fresh: 93% against 83%), and the better one-call
   # student, 87% against 80% (91% against 79%). DP reads a little lower with it (89% against 90%; 91% against
-  # 93%), so pusht-dp.yaml trains DP without it.
+  # 93%; not significant), so pusht-dp.yaml trains DP without it.
   network: {kind: mlp, width: 512, depth: 3, dropout: 0.05}
   sampler: euler
   sampler_steps: 10

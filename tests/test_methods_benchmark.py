@@ -34,7 +34,7 @@ def test_the_shipped_dp_recipes_share_task_data_and_horizon(recipe: str, dp_reci
 @pytest.mark.parametrize(
     ("dp_recipes", "message"),
     [
-        (["pusht-tiny.yaml"], "pusht-tiny.yaml: its env, data and horizon differ from"),
+        (["pusht-tiny.yaml"], "pusht-tiny.yaml: its name, env, horizon, eval differ from"),
         (["metaworld-reach-tiny.yaml", "metaworld-reach-tiny.yaml"], "--dp-recipes names 2 recipes for 1 --recipes"),
         (["no-such.yaml"], "no-such.yaml: file not found"),
     ],

@@ -243,8 +243,9 @@ def test_the_execution_horizon_is_not_part_of_the_training_keys() -> None:
         assert changed["collect"] == default["collect"] and changed["train-teacher"] != default["train-teacher"]
 
 
-def _key_of_fodmp_0_1(recipe_path: str, overrides: list[str]) -> dict[str, str]:
-    """Stage keys as fodmp 0.1 wrote them in its stamps: the whole horizon section, act included, in the teacher's."""
+def _key_before_act_left_it(recipe_path: str, overrides: list[str]) -> dict[str, str]:
+    """Stage keys as stamped before this change (fodmp 0.1.0 up to 2eefbb1): the whole horizon section, act
+    included, in the teacher's key; distill's also digests its input files by content."""
     recipe = load_recipe(recipe_path, overrides)
     sections = {
         "collect": ["seed", "env", "data.path", "data.episodes", "data.keep_failures"],
@@ -253,36 +254,46 @@ def _key_of_fodmp_0_1(recipe_path: str, overrides: list[str]) -> dict[str, str]:
     }
     keys, previous = {}, ""
     for stage, names in sections.items():
-        previous = hashlib.sha256((previous + recipe.section_digest(names)).encode()).hexdigest()
+        digest = recipe.section_digest(names)
+        if stage == "distill" and recipe.distill.init_from:
+            digest += (
+                "" + hashlib.sha256((Path(recipe.distill.init_from) / "policy.safetensors").read_bytes()).hexdigest()
+            )
+        previous = hashlib.sha256((previous + digest).encode()).hexdigest()
         keys[stage] = previous
     return keys
 
 
-@pytest.mark.parametrize("stamped_act", [8, 4])
-def test_a_stage_stamped_by_fodmp_0_1_stays_current(tmp_path: Path, stamped_act: int) -> None:
+@pytest.mark.parametrize(("stage", "stamped_act"), [("train-teacher", 8), ("train-teacher", 4), ("distill", 2)])
+def test_a_stage_stamped_before_act_left_the_key_stays_current(tmp_path: Path, stage: str, stamped_act: int) -> None:
     """Upgrading must not retrain (and so delete) a stage's outputs because act left the key, whichever act the
-    stamp was made with; the stamp is rewritten with the current key."""
-    recipe = load_recipe(RECIPE)
-    output = tmp_path / "teacher"
+    stamp was made with; the stamp is rewritten with the current key. Distill's key chains through the teacher's
+    and, with init_from, the initialising teacher's file."""
+    init = tmp_path / "init-teacher"
+    init.mkdir()
+    (init / "policy.safetensors").write_bytes(b"a teacher of the student's shape")
+    overrides = [f"distill.init_from={init}"] if stage == "distill" else []
+    recipe = load_recipe(RECIPE, overrides)
+    output = tmp_path / "out"
     output.mkdir()
     (output / "policy.safetensors").write_bytes(b"trained for hours")
-    old = _key_of_fodmp_0_1(RECIPE, [f"horizon.act={stamped_act}"])["train-teacher"]
+    old = _key_before_act_left_it(RECIPE, [*overrides, f"horizon.act={stamped_act}"])[stage]
     _stamp_path(output).write_text(json.dumps({"key": old, "complete": True, "result": {"steps": 7}}))
-    key = stage_keys(recipe)["train-teacher"]
+    key = stage_keys(recipe)[stage]
     assert old != key
 
     def must_not_run(resume: bool) -> dict:
         raise AssertionError("the stage ran again")
 
-    aliases = earlier_stage_keys(recipe)["train-teacher"]
-    result, how = run_stage("train-teacher", output, key, True, must_not_run, aliases=aliases)
+    aliases = earlier_stage_keys(recipe)[stage]
+    result, how = run_stage(stage, output, key, True, must_not_run, aliases=aliases)
     assert (how, result) == ("skipped", {"steps": 7})
     assert read_stamp(output) == {"key": key, "complete": True, "result": {"steps": 7}}
     assert (output / "policy.safetensors").read_bytes() == b"trained for hours"
     # An earlier key of other inputs is no alias: the stage runs again, from scratch.
-    other = _key_of_fodmp_0_1(RECIPE, ["teacher.steps=7"])["train-teacher"]
+    other = _key_before_act_left_it(RECIPE, [*overrides, "teacher.steps=7"])[stage]
     _stamp_path(output).write_text(json.dumps({"key": other, "complete": True, "result": {}}))
-    _, how = run_stage("train-teacher", output, key, True, lambda resume: {"resume": resume}, aliases=aliases)
+    _, how = run_stage(stage, output, key, True, lambda resume: {"resume": resume}, aliases=aliases)
     assert how == "ran" and not (output / "policy.safetensors").exists()
 
 
@@ -309,9 +320,16 @@ def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
     fifth = cli_json(capsys, "run", RECIPE, "--set", "distill.steps=20", "--set", "horizon.act=4")
     assert [s["status"] for s in fifth["stages"].values()] == ["skipped", "skipped", "skipped"]
     assert {rep["act_steps"] for rep in fifth["eval"].values()} == {4}
-    report = json.loads(Path("runs/metaworld-reach-tiny/student/eval.json").read_text())
+    student = Path("runs/metaworld-reach-tiny/student")
+    report = json.loads((student / "eval.json").read_text())
     assert report["act_steps"] == 4 and report["act_steps_override"] == 4  # the policy file still says 8
-    assert read_policy_metadata(Path("runs/metaworld-reach-tiny/student/policy.safetensors"))["horizon"]["act"] == 8
+    assert read_policy_metadata(student / "policy.safetensors")["horizon"]["act"] == 8
+    # The stage's report is eval.json only: eval-act4.json is `fodmp eval --act-steps 4`'s, never overwritten here.
+    assert report["written_to"] == str(student / "eval.json") and not (student / "eval-act4.json").exists()
+    sixth = cli_json(capsys, "run", RECIPE, "--set", "distill.steps=20")  # back to the act the policies carry
+    assert [s["status"] for s in sixth["stages"].values()] == ["skipped", "skipped", "skipped"]
+    assert json.loads((student / "eval.json").read_text())["act_steps_override"] is None
+    assert {rep["act_steps"] for rep in sixth["eval"].values()} == {8}
 
 
 def test_stage_errors_exit_2(

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fodmp_cli.errors import UserError
-from fodmp_cli.policy import Policy, act_steps_for, sampler_network_calls, sampler_with_steps
+from fodmp_cli.policy import Policy, act_steps_for, recipe_act_override, sampler_network_calls, sampler_with_steps
 
 TEACHER = {"kind": "teacher", "sampler": {"solver": "euler", "steps": 10, "sigma_max": 5.0, "sigma_min": 0.05}}
 
@@ -46,6 +46,14 @@ def test_act_steps_override_and_its_limits() -> None:
     for bad in (0, 17):
         with pytest.raises(UserError, match="has 16 steps, so execute 1 to 16"):
             act_steps_for(horizon, bad)
+
+
+def test_the_recipes_act_overrides_only_a_policy_trained_under_another() -> None:
+    horizon = {"obs": 2, "pred": 16, "act": 8}
+    assert recipe_act_override(8, horizon) is None  # the report is then the stage's own, not an override's
+    assert recipe_act_override(4, horizon) == 4 and recipe_act_override(16, horizon) == 16
+    with pytest.raises(UserError, match=r"the recipe's horizon\.act 17: a plan of this policy has 16 steps"):
+        recipe_act_override(17, horizon)
 
 
 def test_plan_inputs_are_checked_for_shape_and_finiteness() -> None:

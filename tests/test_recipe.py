@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
+from fodmp_cli.distill import _weight_shape
 from fodmp_cli.recipe import RecipeError, apply_overrides, deep_merge, load_recipe
 
 BASE = "name: demo\nseed: 3\nenv:\n  name: fake\n  size: 5\n"
@@ -207,5 +208,5 @@ def test_every_shipped_student_starts_from_weights_of_its_shape(path: Path) -> N
     student = recipe.distill.network
     if student is None or recipe.distill.init_from is not None:
         return
-    shape = ("kind", "width", "depth")
-    assert [getattr(student, k) for k in shape] == [getattr(recipe.teacher.network, k) for k in shape]
+    # The rule distill itself applies to decide whether the teacher's weights fit the student.
+    assert _weight_shape(student.model_dump()) == _weight_shape(recipe.teacher.network.model_dump())

@@ -68,10 +68,25 @@ def test_identical_methods_show_no_gap(tmp_path: Path) -> None:
     assert result["average_difference"] == 0 and result["p_value"] == 1.0
 
 
+def test_outcomes_without_spread_get_no_interval(tmp_path: Path) -> None:
+    a = write_report(tmp_path / "a.json", "reach", [True] * 10)
+    b = write_report(tmp_path / "b.json", "reach", [False] * 10)
+    result = task_average.average_gap([a], [b])
+    assert result["average_difference"] == 1.0
+    assert result["average_difference_ci95"] is None and result["p_value"] is None
+    done = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "task_average.py"), "--a", str(a), "--b", str(b)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0 and "no interval" in done.stdout
+
+
 @pytest.mark.parametrize(
     ("a_tasks", "b_tasks", "message"),
     [
-        (["reach", "push"], ["reach"], "push (only in --a)"),
+        (["reach", "push"], ["reach"], "push (only in --a: "),
         (["reach", "reach"], ["reach"], "are both of metaworld reach"),
     ],
 )

@@ -31,8 +31,9 @@ STAGE_SECTIONS: dict[str, list[str]] = {
     "train-teacher": ["data.val_fraction", "decoder", "horizon.obs", "horizon.pred", "teacher"],
     "distill": ["distill"],
 }
-#: keys of fodmp 0.1, whose teacher stage depended on the whole horizon section, act included; a stamp made with
-#: any act is as current as one made with the recipe's (see :func:`earlier_stage_keys`)
+#: the keys stamped before act left the teacher's key (fodmp 0.1.0 up to this change), when that stage depended
+#: on the whole horizon section; a stamp made with any act is as current as one made with the recipe's (see
+#: :func:`earlier_stage_keys`)
 _EARLIER_STAGE_SECTIONS: dict[str, list[str]] = {
     **STAGE_SECTIONS,
     "train-teacher": ["data.val_fraction", "decoder", "horizon", "teacher"],
@@ -59,26 +60,30 @@ def _input_files_digest(recipe: Recipe, stage: str) -> str:
 
 
 def stage_keys(recipe: Recipe) -> dict[str, str]:
-    return _chained_keys(recipe, STAGE_SECTIONS, recipe.resolved())
+    files = {stage: _input_files_digest(recipe, stage) for stage in STAGE_SECTIONS}
+    return _chained_keys(recipe, STAGE_SECTIONS, recipe.resolved(), files)
 
 
 def earlier_stage_keys(recipe: Recipe) -> dict[str, set[str]]:
-    """Each stage's keys as fodmp 0.1 computed them, for every ``horizon.act`` from 1 to ``horizon.pred``: a
-    stamp carrying one of them is current (act was part of the teacher's key then, though training never read it),
-    so upgrading, or changing act, never retrains or deletes a stage's outputs."""
+    """Each stage's keys as they were computed before act left the teacher's key, for every ``horizon.act`` from 1
+    to ``horizon.pred``: a stamp carrying one of them is current (training never read the act), so upgrading, or
+    changing the act, never retrains or deletes a stage's outputs."""
     aliases: dict[str, set[str]] = {stage: set() for stage in STAGE_SECTIONS}
     resolved = recipe.resolved()
+    files = {stage: _input_files_digest(recipe, stage) for stage in STAGE_SECTIONS}  # hashed once, not per act
     for act in range(1, recipe.horizon.pred + 1):
         resolved["horizon"]["act"] = act
-        for stage, key in _chained_keys(recipe, _EARLIER_STAGE_SECTIONS, resolved).items():
+        for stage, key in _chained_keys(recipe, _EARLIER_STAGE_SECTIONS, resolved, files).items():
             aliases[stage].add(key)
     return aliases
 
 
-def _chained_keys(recipe: Recipe, sections_of: dict[str, list[str]], resolved: dict[str, Any]) -> dict[str, str]:
+def _chained_keys(
+    recipe: Recipe, sections_of: dict[str, list[str]], resolved: dict[str, Any], files: dict[str, str]
+) -> dict[str, str]:
     keys, previous = {}, ""
     for stage, sections in sections_of.items():
-        digest = recipe.section_digest(sections, resolved) + _input_files_digest(recipe, stage)
+        digest = recipe.section_digest(sections, resolved) + files[stage]
         previous = hashlib.sha256((previous + digest).encode()).hexdigest()
         keys[stage] = previous
     return keys
@@ -220,7 +225,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
             seed=recipe.eval.seed,
             workers=recipe.eval.workers,
             max_steps=recipe.eval.max_steps,
-            out=None,
+            out=eval_path,  # the stage's own report, never an override's default name (eval-act4.json is the user's)
             quiet=quiet,
             act_steps=recipe_act_override(recipe.horizon.act, policy_horizon),
         )

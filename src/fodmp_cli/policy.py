@@ -77,7 +77,12 @@ def recipe_act_override(recipe_act: int, policy_horizon: Mapping[str, Any]) -> i
     """What to pass as ``act_steps`` so a policy executes its recipe's ``horizon.act``: ``None`` where the policy
     file records that act already (its report is then the stage's own), else the recipe's act, because a policy
     trained under another act needs no retraining to execute this one (``fodmp run`` does not retrain it)."""
-    return None if int(policy_horizon["act"]) == recipe_act else act_steps_for(policy_horizon, recipe_act)
+    if int(policy_horizon["act"]) == recipe_act:
+        return None
+    pred = int(policy_horizon["pred"])
+    if not 1 <= recipe_act <= pred:  # possible only against a policy of another recipe (fodmp robot)
+        raise UserError(f"the recipe's horizon.act {recipe_act}: a plan of this policy has {pred} steps")
+    return recipe_act
 
 
 def sampler_network_calls(kind: str, sampler: Mapping[str, Any]) -> int:

@@ -115,6 +115,13 @@ def test_robot_act_steps_override_the_served_horizon(endpoint: str, student: Pat
     np.testing.assert_array_equal(np.asarray(robot.traces[0].commanded), np.asarray(commanded))
     assert robot.traces[0].seams == seams == list(range(0, 20, 3))
     assert report["act_steps"] == report["act_steps_override"] == 3 and report["plans"]["used"] == 7
+    # The recipe's horizon.act is the default, as in fodmp run's evals; --act-steps wins over it.
+    from_recipe = make_robot(endpoint, lockstep=True, max_steps=20, seed=1_000_004, recipe_act_steps=3)
+    assert from_recipe.run()["act_steps_override"] == 3 and from_recipe.traces[0].seams == seams
+    same_as_served = make_robot(endpoint, lockstep=True, max_steps=5, recipe_act_steps=8).run()
+    assert same_as_served["act_steps"] == 8 and same_as_served["act_steps_override"] is None
+    flag_wins = make_robot(endpoint, lockstep=True, max_steps=5, act_steps=5, recipe_act_steps=3).run()
+    assert flag_wins["act_steps"] == flag_wins["act_steps_override"] == 5
     with pytest.raises(UserError, match="has 16 steps, so execute 1 to 16"):
         make_robot(endpoint, lockstep=True, max_steps=5, act_steps=17).run()
 

@@ -87,8 +87,8 @@ def robot_command(
         typer.Option(
             "--act-steps",
             min=1,
-            help="execute this many steps of each plan before the next takes over; default: the served "
-            "policy's horizon.act",
+            help="execute this many steps of each plan before the next takes over; default: the recipe's "
+            "horizon.act, whatever act the served policy was trained under",
         ),
     ] = None,
     request_timeout: Annotated[
@@ -132,6 +132,7 @@ def robot_command(
         lockstep=lockstep,
         lead_ticks=lead_ticks,
         act_steps=act_steps,
+        recipe_act_steps=loaded.horizon.act,
         request_timeout_s=request_timeout,
         start_timeout_s=start_timeout,
         quiet=quiet,

@@ -34,7 +34,7 @@ import numpy as np
 
 from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.evaluate import EpisodeOutcome, smoothness, wilson_interval
-from fodmp_cli.policy import act_steps_for
+from fodmp_cli.policy import act_steps_for, recipe_act_override
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.executor import ActivePlan, EpisodeTrace, PlanExecutor
 from fodmp_cli.serve.plan_client import Outcome, PlanClient, SentRequest, fetch_info
@@ -58,8 +58,11 @@ class RobotSettings:
     #: ask for each plan this many ticks before it starts, from the commanded state predicted for its start
     #: (0: the plan starts at the tick its request is sent, from the state then, as fodmp eval's controller)
     lead_ticks: int = 1
-    #: steps of each plan to execute before the next one takes over; default: the served policy's horizon.act
+    #: steps of each plan to execute before the next one takes over; default: ``recipe_act_steps``
     act_steps: int | None = None
+    #: the recipe's horizon.act, executed when ``act_steps`` is unset, as ``fodmp run``'s evals do, whatever act the
+    #: served policy was trained under; None: the served policy's own
+    recipe_act_steps: int | None = None
     quiet: bool = False
 
 
@@ -171,7 +174,10 @@ class Robot:
                 )
             self.info = info
             horizon = info["horizon"]
-            self.pred_steps, self.act_steps = int(horizon["pred"]), act_steps_for(horizon, settings.act_steps)
+            self.act_override = settings.act_steps
+            if self.act_override is None and settings.recipe_act_steps is not None:
+                self.act_override = recipe_act_override(settings.recipe_act_steps, horizon)
+            self.pred_steps, self.act_steps = int(horizon["pred"]), act_steps_for(horizon, self.act_override)
             self.dt = float(info["control_dt"])
             self.tick_s = self.dt / settings.realtime_factor
             timeout = settings.request_timeout_s or max(self.pred_steps * self.tick_s, 0.05)
@@ -400,7 +406,7 @@ class Robot:
             "initial_state": self.info["initial_state"],  # where each plan's y0, dy0 came from
             "lead_ticks": 0 if settings.lockstep else settings.lead_ticks,
             "act_steps": self.act_steps,
-            "act_steps_override": settings.act_steps,  # None: the served policy's horizon.act
+            "act_steps_override": self.act_override,  # None: the served policy's horizon.act
             "episodes": n,
             "seeds": [e["seed"] for e in episodes],
             "success_rate": successes / n if n else 0.0,
