@@ -24,6 +24,9 @@ def row(path: Path) -> dict:
         "success_ci95": r["success_ci95"],
         "mean_score": r["mean_score"],
         "network_calls_per_plan": r["network_calls_per_plan"],
+        # Steps of each plan executed before a replan, whatever the policy was trained under; reports from before
+        # it was recorded executed their policy file's horizon.act, which they do not name.
+        "act_steps": r.get("act_steps"),
         "latency_p50_ms": r["latency_ms"]["p50"],
         "latency_p99_ms": r["latency_ms"]["p99"],
         "mean_squared_jerk": r["smoothness"]["mean_squared_jerk"],
@@ -37,15 +40,16 @@ def markdown(rows: list[dict], latency: bool = True) -> str:
     evaluations shared a loaded machine: measure those with benchmarks/latency.py instead)."""
     lat_head, lat_rule = ("p50 ms | p99 ms | ", "---|---|") if latency else ("", "")
     out = [
-        f"| env | task | method | success (95% CI) | score | calls/plan | {lat_head}mean sq. jerk | seeds |",
-        f"|---|---|---|---|---|---|{lat_rule}---|---|",
+        f"| env | task | method | success (95% CI) | score | calls/plan | act | {lat_head}mean sq. jerk | seeds |",
+        f"|---|---|---|---|---|---|---|{lat_rule}---|---|",
     ]
     for r in rows:
         lo, hi = r["success_ci95"]
         lat = f"{r['latency_p50_ms']:.2f} | {r['latency_p99_ms']:.2f} | " if latency else ""
+        act = "" if r.get("act_steps") is None else r["act_steps"]
         out.append(
             f"| {r['env']} | {r['task']} | {r['method']} | {r['success_rate']:.0%} ({lo:.0%}-{hi:.0%}) | "
-            f"{r['mean_score']:.3f} | {r['network_calls_per_plan']} | {lat}{r['mean_squared_jerk']:.3g} | "
+            f"{r['mean_score']:.3f} | {r['network_calls_per_plan']} | {act} | {lat}{r['mean_squared_jerk']:.3g} | "
             f"{r['seeds']} |"
         )
     return "\n".join(out)
