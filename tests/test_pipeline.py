@@ -330,6 +330,9 @@ def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
     assert [s["status"] for s in sixth["stages"].values()] == ["skipped", "skipped", "skipped"]
     assert json.loads((student / "eval.json").read_text())["act_steps_override"] is None
     assert {rep["act_steps"] for rep in sixth["eval"].values()} == {8}
+    capsys.readouterr()
+    assert main(["run", RECIPE, "--set", "distill.steps=20", "--quiet"]) == 0  # all up to date: the text summary
+    assert capsys.readouterr().out.count("(1 calls, 8 steps of each plan executed)") == 1
 
 
 def test_stage_errors_exit_2(

@@ -28,7 +28,7 @@ def run_command(
         lines.append(
             f"  {label:<8} {ev['method']:<8} success {ev['success_rate']:.1%} over {ev['episodes']} episodes, "
             f"score {ev['mean_score']:.3f}, plan p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms "
-            f"({ev['network_calls_per_plan']} calls)"
+            f"({ev['network_calls_per_plan']} calls, {ev['act_steps']} steps of each plan executed)"
         )
     lines.append(f"  student plans {report['speedup_p50']:.1f}x faster than the teacher (p50)")
     emit(report, as_json, "\n".join(lines))
