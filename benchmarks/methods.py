@@ -18,13 +18,12 @@ import sys
 import time
 from pathlib import Path
 
-from fodmp_cli.artifacts import read_policy_metadata
 from fodmp_cli.collect import collect
 from fodmp_cli.distill import distill
 from fodmp_cli.errors import UserError
-from fodmp_cli.evaluate import evaluate, resolve_policy_path
+from fodmp_cli.evaluate import evaluate, recipe_act_steps
 from fodmp_cli.pipeline import earlier_stage_keys, run_stage, stage_keys
-from fodmp_cli.policy import act_steps_for, recipe_act_override
+from fodmp_cli.policy import act_steps_for
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.teacher import train_teacher
 from table import markdown
@@ -82,8 +81,7 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
             evaluations.insert(1, ("teacher@1", teacher_dir, 0.0, 1))
         for label, run_dir, seconds, sampler_steps in evaluations:
             # Each recipe's horizon.act, whatever act a reused policy was trained under (training never reads it).
-            policy_horizon = read_policy_metadata(resolve_policy_path(run_dir))["horizon"]
-            act_steps = args.act_steps or recipe_act_override(recipe.horizon.act, policy_horizon)
+            act_steps = args.act_steps or recipe_act_steps(run_dir, recipe.horizon.act)
             report = evaluate(
                 run_dir,
                 episodes=args.episodes,

@@ -20,11 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from fodmp_cli.artifacts import read_policy_metadata
 from fodmp_cli.collect import collect
-from fodmp_cli.evaluate import evaluate, resolve_policy_path
+from fodmp_cli.evaluate import evaluate, recipe_act_steps
 from fodmp_cli.pipeline import earlier_stage_keys, run_stage, stage_keys
-from fodmp_cli.policy import recipe_act_override
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.teacher import train_teacher
 
@@ -109,7 +107,7 @@ def main() -> None:
                 lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=True),
                 aliases=earlier_stage_keys(recipe)["train-teacher"],
             )
-            act = recipe_act_override(recipe.horizon.act, read_policy_metadata(resolve_policy_path(run_dir))["horizon"])
+            act = recipe_act_steps(run_dir, recipe.horizon.act)
             report = evaluate(
                 run_dir, episodes=args.episodes, seed=recipe.eval.seed, workers=1, quiet=True, act_steps=act
             )

@@ -26,6 +26,7 @@ from fodmp_cli.policy import (
     Policy,
     RecedingHorizonController,
     act_steps_for,
+    recipe_act_override,
     sampler_network_calls,
     sampler_with_steps,
 )
@@ -237,6 +238,12 @@ def evaluate(
     return report
 
 
+def recipe_act_steps(target: Path, recipe_act: int) -> int | None:
+    """The ``act_steps`` for :func:`evaluate` that makes the policy at ``target`` execute its recipe's
+    ``horizon.act``, whatever act it was trained under (see :func:`~fodmp_cli.policy.recipe_act_override`)."""
+    return recipe_act_override(recipe_act, read_policy_metadata(resolve_policy_path(target))["horizon"])
+
+
 def _check_writable(path: Path) -> None:
     """Refuse, before any rollout, a ``--record-inputs`` path that could not be written at the end."""
     if path.is_dir():
@@ -281,7 +288,7 @@ def summarize(
         "sampler": sampler,
         "sampler_steps_override": sampler_override,  # None: the policy's own sampler
         "act_steps": act_steps_for(meta["horizon"], act_override),
-        "act_steps_override": act_override,  # None: the recipe's horizon.act
+        "act_steps_override": act_override,  # None: the policy file's horizon.act
         "latency_ms": {
             "p50": float(np.percentile(plan_ms, 50)),
             "p99": float(np.percentile(plan_ms, 99)),

@@ -18,7 +18,7 @@ from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
-from fodmp_cli.artifacts import atomic_write_json, file_sha256, read_policy_metadata
+from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import Recipe
 
@@ -160,8 +160,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
     from fodmp_cli import registry
     from fodmp_cli.collect import collect
     from fodmp_cli.distill import distill
-    from fodmp_cli.evaluate import evaluate, resolve_policy_path
-    from fodmp_cli.policy import recipe_act_override
+    from fodmp_cli.evaluate import evaluate, recipe_act_steps
     from fodmp_cli.teacher import train_teacher
 
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
@@ -218,7 +217,6 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
             evals[label] = previous
             continue
         _log(f"eval {label}: running -> {eval_path}", quiet)
-        policy_horizon = read_policy_metadata(resolve_policy_path(run_dir))["horizon"]
         rep = evaluate(
             run_dir,
             episodes=recipe.eval.episodes,
@@ -227,7 +225,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
             max_steps=recipe.eval.max_steps,
             out=eval_path,  # the stage's own report, never an override's default name (eval-act4.json is the user's)
             quiet=quiet,
-            act_steps=recipe_act_override(recipe.horizon.act, policy_horizon),
+            act_steps=recipe_act_steps(run_dir, recipe.horizon.act),
         )
         rep["stage_key"] = stamp_key
         atomic_write_json(eval_path, rep)

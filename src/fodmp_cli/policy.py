@@ -100,7 +100,7 @@ class Policy:
     """Plans from a window of observations and the decoder's initial state.
 
     ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`); ``act_steps``
-    the recipe's ``horizon.act``, how many steps of each plan a controller executes before it replans (see
+    the file's ``horizon.act``, how many steps of each plan a controller executes before it replans (see
     :func:`act_steps_for`).
     """
 

@@ -24,9 +24,9 @@ def report_method(report: Mapping[str, Any], path: Path) -> str:
     """A report's method as tables name it: a policy evaluated at another step count than its own is
     ``method@N`` (e.g. ``mpd@1``, the teacher's one-step denoiser), and one that executed another number of
     steps of each plan than its policy file records (the recipe's ``horizon.act`` when it was trained) is suffixed
-    ``/act{A}`` (``fodmp/act4``, ``mpd@3/act4``). ``N`` is
-    recorded in the report, or, for reports from before it was recorded, read from eval's default file name for
-    it (``eval-steps{N}.json``, or with a suffix such as ``eval-steps1-300.json``)."""
+    ``/act{A}`` (``fodmp/act4``, ``mpd@3/act4``). ``N`` is recorded in the report, or, for reports from before
+    it was recorded, read from eval's default file name for it (``eval-steps{N}.json``, or with a suffix such as
+    ``eval-steps1-300.json``)."""
     if "sampler_steps_override" in report:
         override = report["sampler_steps_override"]
     else:
