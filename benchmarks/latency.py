@@ -4,7 +4,8 @@
         runs/metaworld-push/student --plans 500
 
 ``PATH@N`` samples that policy with N steps instead of its own (``fodmp eval --sampler-steps N``): e.g. a
-teacher at MPD's evaluation setting of 35 ODE levels.
+teacher at MPD's evaluation setting of 35 ODE levels. One-step students plan through their fused form, as in
+``fodmp eval`` and ``serve``; ``--general`` also times each of them on the general path (``PATH [general]``).
 
 Plans use a fixed observation window from the policy's own normalizer range, after warm-up, on one
 intra-op thread (the serving default); the policies take turns plan by plan, so their ratios hold even when the
@@ -36,10 +37,10 @@ def parse_target(text: str) -> tuple[Path, int | None]:
 class Subject:
     """One policy under test, with a fixed observation window from its own normalizer range."""
 
-    def __init__(self, target: str) -> None:
+    def __init__(self, target: str, fused: bool = True) -> None:
         path, steps = parse_target(target)
-        self.target = target
-        self.policy = Policy.from_file(resolve_policy_path(path), sampler_steps=steps)
+        self.target = target if fused else f"{target} [general]"
+        self.policy = Policy.from_file(resolve_policy_path(path), sampler_steps=steps, fused=fused)
         traj_offset = self.policy.normalizer.offsets["traj"].numpy()
         self.obs = np.tile(self.policy.normalizer.offsets["obs"].numpy(), (self.policy.obs_steps, 1))
         self.y0, self.dy0 = traj_offset.copy(), np.zeros_like(traj_offset)
@@ -57,6 +58,7 @@ class Subject:
             "method": self.policy.method,
             "kind": self.policy.kind,
             "network_calls": self.policy.network_calls,
+            "planner": self.policy.planner,
             "p50_ms": float(np.percentile(ms, 50)),
             "p99_ms": float(np.percentile(ms, 99)),
             "mean_ms": float(ms.mean()),
@@ -65,12 +67,14 @@ class Subject:
         }
 
 
-def measure(targets: list[str], plans: int, warmup: int, sequential: bool = False) -> list[dict]:
+def measure(targets: list[str], plans: int, warmup: int, sequential: bool = False, general: bool = False) -> list[dict]:
     """Round robin by default: plan i of every policy runs before plan i + 1 of any, so a shared machine's slow
     and fast moments fall on all policies alike. It is also the colder measurement: each plan starts after other
     weights went through the caches, as on a robot where the simulator runs between plans. ``sequential``
     times each policy's plans back to back instead (warm caches: the best case)."""
     subjects = [Subject(t) for t in targets]
+    if general:  # each fused one-step student once more, planning the general way (the sampler loop)
+        subjects += [Subject(s.target, fused=False) for s in subjects if s.policy.planner == "fused"]
     for subject in subjects:
         for _ in range(warmup):
             subject.plan_ms()
@@ -91,10 +95,13 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--sequential", action="store_true", help="each policy's plans back to back (warm caches)")
+    parser.add_argument(
+        "--general", action="store_true", help="also time each fused one-step student on the general path"
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/latency.json"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    rows = measure(args.policies, args.plans, args.warmup, args.sequential)
+    rows = measure(args.policies, args.plans, args.warmup, args.sequential, general=args.general)
     result = {"rows": rows, "order": "sequential" if args.sequential else "round_robin"}
     if len(rows) >= 2:
         result["speedup_p50_first_over_others"] = [rows[0]["p50_ms"] / r["p50_ms"] for r in rows[1:]]

@@ -74,7 +74,12 @@ class TrajectoryDenoiser(nn.Module):
         # is mixed in and fit() recovers parameters of the result (exact for the chunk decoder).
         # One float level per step for the whole batch: planning's fast path (see Preconditioning).
         x = sample_ode(lambda xt, s: self(xt, obs, y0, dy0, s), x, sigmas[:-1], solver, scalar_levels=True)
-        last = float(sigmas[-2])
+        return self.final_params(x, obs, y0, dy0, float(sigmas[-2]))
+
+    def final_params(
+        self, x: torch.Tensor, obs: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor, last: float
+    ) -> torch.Tensor:
+        """The plan's parameters from the last ODE level ``last``: the denoiser's own, as parameters."""
         params = self.param_net(x, obs, y0, dy0, last)
         if self.precond.kind == "mpd":
             return params

@@ -163,6 +163,8 @@ def _rollouts(
             controller.plan = None
             controller.act(plugin.record(obs, info))
         results = [run_episode(policy, plugin, env, seed, limit, record_inputs) for seed in seeds]
+        for result in results:
+            result["planner"] = policy.planner
     finally:
         env.close()
     return json.dumps(results)
@@ -296,6 +298,9 @@ def summarize(
             "plans": len(plan_ms),
             "batch": 1,
             "includes": "network + decode, after warm-up",
+            # fused: a one-step student's plan as two affine maps around its network (fused_plan.py); general:
+            # the sampler loop. Reports written before the fused planner existed have no such field.
+            "planner": "/".join(sorted({str(r.get("planner", "general")) for r in results})),
         },
         "smoothness": smooth,
         "seeds": [r["seed"] for r in results],

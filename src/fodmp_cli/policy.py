@@ -12,7 +12,7 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -20,6 +20,9 @@ import torch
 from fodmp_cli.artifacts import load_policy_tensors, read_policy_metadata
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.errors import UserError
+
+if TYPE_CHECKING:
+    from fodmp_cli.fused_plan import FusedOneStepPlan, FusedTeacherPlan
 
 
 @dataclass
@@ -101,7 +104,9 @@ class Policy:
 
     ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`); ``act_steps``
     the file's ``horizon.act``, how many steps of each plan a controller executes before it replans (see
-    :func:`act_steps_for`).
+    :func:`act_steps_for`). Residual-MLP policies (one-step students, teachers) plan through their fused form
+    (``fused_plan.py``: the same plan, to float32 rounding, in fewer kernels) unless ``fused`` is false;
+    :attr:`planner` says which path plans.
     """
 
     def __init__(
@@ -111,8 +116,10 @@ class Policy:
         seed: int = 0,
         sampler_steps: int | None = None,
         act_steps: int | None = None,
+        fused: bool = True,
     ) -> None:
         from fodmp_cli.denoiser import build_denoiser
+        from fodmp_cli.fused_plan import fuse_one_step_student, fuse_teacher, fusion_refusal
 
         self.meta = meta
         self.kind = meta["kind"]
@@ -149,13 +156,31 @@ class Policy:
         f32 = lambda t: t.numpy().astype(np.float32)  # noqa: E731
         self._obs_offset, self._obs_scale = f32(norm.offsets["obs"]), f32(norm.scales["obs"])
         self._traj_offset, self._traj_scale = f32(norm.offsets["traj"]), f32(norm.scales["traj"])
+        self._fused: FusedOneStepPlan | FusedTeacherPlan | None = None
+        if fused and fusion_refusal(self.model, self.kind, self.sampler) is None:
+            if self.kind == "student":
+                self._fused = fuse_one_step_student(self.model, norm, self.sampler, self.obs_steps, self.obs_dim)
+            else:
+                sigmas, solver = self._teacher_sigmas(), self.sampler["solver"]
+                self._fused = fuse_teacher(self.model, norm, sigmas, solver, self.obs_steps, self.obs_dim)
 
     @classmethod
     def from_file(
-        cls, path: Path, seed: int = 0, sampler_steps: int | None = None, act_steps: int | None = None
+        cls,
+        path: Path,
+        seed: int = 0,
+        sampler_steps: int | None = None,
+        act_steps: int | None = None,
+        fused: bool = True,
     ) -> Policy:
         meta = read_policy_metadata(path)
-        return cls(meta, load_policy_tensors(path), seed=seed, sampler_steps=sampler_steps, act_steps=act_steps)
+        tensors = load_policy_tensors(path)
+        return cls(meta, tensors, seed=seed, sampler_steps=sampler_steps, act_steps=act_steps, fused=fused)
+
+    @property
+    def planner(self) -> str:
+        """``fused`` (affine maps around the network's core, ``fused_plan.py``) or ``general`` (the sampler loop)."""
+        return "general" if self._fused is None else "fused"
 
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
@@ -171,6 +196,16 @@ class Policy:
         self._check(obs, y0, dy0)
         batch = obs.shape[0]
         f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+        if self._fused is not None:
+            # The same noise draw as the general path's, so a seed gives the same plan on either path.
+            noise = torch.randn((batch, *self._fused.noise_shape), generator=self.generator)
+            inputs = np.concatenate([f32(obs).reshape(batch, -1), f32(y0), f32(dy0)], axis=1)
+            out = self._fused.plan(noise, torch.from_numpy(inputs)).numpy()
+            num_params, flat = out.shape[1] - 2 * self.pred_steps * self.dof, self.pred_steps * self.dof
+            shape = (batch, self.pred_steps, self.dof)
+            pos = out[:, num_params : num_params + flat].reshape(shape)
+            vel = out[:, num_params + flat :].reshape(shape)
+            return out[:, :num_params].copy(), pos.astype(np.float64), vel.astype(np.float64)
         obs_n = torch.from_numpy((f32(obs).reshape(batch, self.obs_steps, -1) - self._obs_offset) / self._obs_scale)
         y0_n = torch.from_numpy((f32(y0) - self._traj_offset) / self._traj_scale)
         dy0_n = torch.from_numpy(f32(dy0) / self._traj_scale)

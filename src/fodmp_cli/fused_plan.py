@@ -1,0 +1,353 @@
+"""Plans as affine maps around the network's residual core: fewer kernels at batch 1, the same plan.
+
+At batch 1 a plan's time is as much kernel launches as flops. Around the residual MLP's nonlinear core (its
+blocks and output LayerNorm) every step of planning is affine at a fixed noise level:
+
+- in: normalizing obs/y0/dy0, the trajectory the network reads (a student's decoded noise parameters, or scaled
+  trajectory noise; a teacher's noisy trajectory), the preconditioning ``c_in``, the concatenation, and the
+  network's input Linear;
+- out: the network's head Linear, the skip combination (``c_skip``/``c_out``, with the decoder's fit where the
+  preconditioning asks for one), decoding, and the map back to env units.
+
+So a one-step student's plan is one input GEMV, the core and one output GEMV (:class:`FusedOneStepPlan`), where
+the general path launches some twenty small kernels besides the network's; a teacher's ODE step is a GEMV into
+the core and one out of it, with everything that depends only on the observation computed once per plan
+(:class:`FusedTeacherPlan`). The ODE arithmetic itself is the general path's (``diffusion.sample_ode``).
+
+The maps are not re-derived by hand: they are read off the model's own code, run in float64 with the network
+replaced by a recorder, by probing with unit vectors, then checked for affinity on random inputs. A model whose
+pieces are not affine (a decoder someone adds later, say) is refused and plans through the general path, as does
+any network but the residual MLP.
+
+The maps fold the weights as they were when built (the core's Linears are the network's own tensors): a
+:class:`~fodmp_cli.policy.Policy` builds them from its file's weights and never changes them.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from fodmp_cli.diffusion import sample_ode
+from fodmp_cli.nets.mlp import ResidualMLP, _PlanningWeights
+
+if TYPE_CHECKING:
+    from fodmp_cli.data.normalizer import Normalizer
+    from fodmp_cli.denoiser import TrajectoryDenoiser
+    from fodmp_cli.distill import ConsistencyStudent
+
+# Float64 probes of an affine map reproduce it to ~1e-13 relative; anything worse is not affine.
+_AFFINE_TOLERANCE = 1e-9
+F64 = torch.float64
+
+
+class _NetworkRecorder(nn.Module):
+    """Stands in for the network while probing: records the network's input, returns a given output."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.flat: torch.Tensor | None = None
+        self.c_noise: torch.Tensor | None = None
+        self.output: torch.Tensor | None = None
+
+    def forward(self, x: torch.Tensor, obs: torch.Tensor, state: torch.Tensor, c_noise: torch.Tensor) -> torch.Tensor:
+        batch = x.shape[0]
+        self.flat = torch.cat([x.reshape(batch, -1), obs.reshape(batch, -1), state], dim=-1)
+        self.c_noise = c_noise
+        assert self.output is not None
+        return self.output.expand(batch, -1)
+
+
+@dataclass
+class _Affine:
+    """``y = const + sum_i inputs[i] @ maps[i]`` (float64)."""
+
+    const: torch.Tensor  # [Q]
+    maps: list[torch.Tensor]  # [n_i, Q]
+
+
+def _probe_affine(fn: Callable[[list[torch.Tensor]], list[torch.Tensor]], sizes: Sequence[int]) -> list[_Affine] | None:
+    """Each output of ``fn`` (float64 inputs ``[B, n_i]`` -> outputs ``[B, Q_j]``) as an affine map of the inputs,
+    or ``None`` where one is not affine."""
+    zeros = [torch.zeros(1, n, dtype=F64) for n in sizes]
+    base = fn(zeros)
+    maps: list[list[torch.Tensor]] = [[] for _ in base]
+    for i, n in enumerate(sizes):
+        probes = [z.expand(n, -1) for z in zeros]
+        probes[i] = torch.eye(n, dtype=F64)
+        for j, out in enumerate(fn(probes)):
+            maps[j].append(out - base[j])
+    generator = torch.Generator().manual_seed(0)
+    inputs = [torch.randn(8, n, dtype=F64, generator=generator) * 3 for n in sizes]
+    for j, out in enumerate(fn(inputs)):
+        predicted = base[j] + sum(x @ m for x, m in zip(inputs, maps[j], strict=True))
+        if not (out - predicted).abs().max() <= _AFFINE_TOLERANCE * (1 + out.abs().max()):
+            return None
+    return [_Affine(b.reshape(-1), m) for b, m in zip(base, maps, strict=True)]
+
+
+def _core(h: torch.Tensor, weights: _PlanningWeights) -> torch.Tensor:
+    """The residual MLP between its input Linear and its head (``_PlanningWeights.forward`` without those two)."""
+    width, eps = weights.width, weights.eps
+    for ln_weight, ln_bias, w1, b1, w2, b2 in weights.blocks:
+        h = h + F.linear(F.gelu(F.linear(F.layer_norm(h, width, ln_weight, ln_bias, eps), w1, b1)), w2, b2)
+    return F.layer_norm(h, width, *weights.out_norm, eps)
+
+
+def _level_weights(net: ResidualMLP, c_noise: torch.Tensor) -> _PlanningWeights:
+    """The network's planning weights at one level (its FiLM folded in; the Linears' weights are the network's own,
+    shared by every level)."""
+    with torch.inference_mode():
+        return net.noise_conditioning(c_noise[:1].float())
+
+
+def fusion_refusal(model: Any, kind: str, sampler: Mapping[str, Any]) -> str | None:
+    """Why this policy's model cannot plan through a fused plan, or ``None`` where it can (``fuse`` may still find
+    a piece that is not affine)."""
+    if type(getattr(model, "net", None)) is not ResidualMLP:
+        return f"network {type(getattr(model, 'net', None)).__name__} (fusion knows the residual MLP's core)"
+    if kind == "student":
+        if int(sampler["steps"]) != 1:
+            return f"{sampler['steps']} consistency steps (a student is fused for one step)"
+        if sampler.get("noise") == "teacher_estimate":
+            return "the student reads the teacher network's estimate of its noise (a second network)"
+    return None
+
+
+class _Probe:
+    """A float64 copy of a model, its network replaced by a recorder, and the normalizer in float64."""
+
+    def __init__(self, model: nn.Module, normalizer: Normalizer, obs_steps: int, obs_dim: int) -> None:
+        self.recorder = _NetworkRecorder()
+        # A float64 copy of everything but the network, which the recorder replaces (the memo skips copying it).
+        self.model = copy.deepcopy(model, memo={id(model.net): self.recorder}).double()
+        self.obs_steps, self.obs_dim = obs_steps, obs_dim
+        self.dof = int(model.shapes.dof)
+        self.obs_offset, self.obs_scale = normalizer.offsets["obs"], normalizer.scales["obs"]
+        self.traj_offset, self.traj_scale = normalizer.offsets["traj"], normalizer.scales["traj"]
+
+    @property
+    def condition_size(self) -> int:
+        return self.obs_steps * self.obs_dim + 2 * self.dof
+
+    def normalized(self, condition: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``[obs, y0, dy0]`` in env units ``[B, C]`` -> the normalized ``obs[B, To, O], y0, dy0``."""
+        batch, size = condition.shape[0], self.obs_steps * self.obs_dim
+        obs = condition[:, :size].reshape(batch, self.obs_steps, self.obs_dim)
+        y0, dy0 = condition[:, size : size + self.dof], condition[:, size + self.dof :]
+        return (
+            (obs - self.obs_offset) / self.obs_scale,
+            (y0 - self.traj_offset) / self.traj_scale,
+            dy0 / self.traj_scale,
+        )
+
+    def env_plan(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> torch.Tensor:
+        """``[params, pos, vel]`` flat, positions and velocities in env units."""
+        pos, vel = self.model.decode(params, y0, dy0)
+        batch = params.shape[0]
+        env_pos = (pos * self.traj_scale + self.traj_offset).reshape(batch, -1)
+        return torch.cat([params, env_pos, (vel * self.traj_scale).reshape(batch, -1)], dim=-1)
+
+    def network_io(self, estimate: torch.Tensor, run: Callable[[], torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Run ``run`` with the network answering ``estimate``: (the network's input, ``run``'s result)."""
+        self.recorder.output = estimate
+        result = run()
+        assert self.recorder.flat is not None
+        return self.recorder.flat, result
+
+
+@dataclass
+class FusedOneStepPlan:
+    """``plan(noise, condition)``: ``noise[B, N]`` as the general path draws it, ``condition = [obs, y0, dy0]
+    [B, C]`` in env units (float32) -> ``[params, pos, vel][B, P + 2 T D]`` in env units."""
+
+    noise_shape: tuple[int, ...]  # per sample, as the general path draws it: (P,) or (T, D)
+    in_weight: torch.Tensor  # [N + C, W]: z @ in_weight + in_bias is the core's input
+    in_bias: torch.Tensor
+    core: _PlanningWeights
+    out_weight: torch.Tensor  # [W + N + C, P + 2 T D]: [core output, z] @ out_weight + out_bias
+    out_bias: torch.Tensor
+
+    def plan(self, noise: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        z = torch.cat([noise.reshape(noise.shape[0], -1), condition], dim=-1)
+        core = _core(torch.addmm(self.in_bias, z, self.in_weight), self.core)
+        return torch.addmm(self.out_bias, torch.cat([core, z], dim=-1), self.out_weight)
+
+
+def fuse_one_step_student(
+    model: ConsistencyStudent, normalizer: Normalizer, sampler: Mapping[str, Any], obs_steps: int, obs_dim: int
+) -> FusedOneStepPlan | None:
+    """The student's one-step plan as a :class:`FusedOneStepPlan`, or ``None`` where its pieces are not affine."""
+    steps, dof, num_params = model.shapes.pred_steps, model.shapes.dof, model.decoder.num_params
+    sigma = model.sampling_sigmas(1, int(sampler["grid_size"]), float(sampler.get("rho", 7.0)))[0]
+    paper = model.variant == "paper"
+    noise_shape = (num_params,) if paper else (steps, dof)
+    probe = _Probe(model, normalizer, obs_steps, obs_dim)
+
+    def student(inputs: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The general path's arithmetic (Policy.plan_batch, ConsistencyStudent.plan_params) with the network's
+        output given: the network's input and ``[params, pos, vel]`` in env units."""
+        noise, condition, estimate = inputs
+        obs, y0, dy0 = probe.normalized(condition)
+        inp = noise if paper else noise.reshape(-1, steps, dof) * sigma
+        flat, params = probe.network_io(estimate, lambda: probe.model(inp, obs, y0, dy0, sigma))
+        return [flat, probe.env_plan(params, y0, dy0)]
+
+    with torch.no_grad():
+        maps = _probe_affine(student, [math.prod(noise_shape), probe.condition_size, num_params])
+    if maps is None:
+        return None
+    net_in, out = maps
+    net = model.net
+    assert isinstance(net, ResidualMLP) and probe.recorder.c_noise is not None
+    in_w, in_b = net.inp.weight.detach().double(), net.inp.bias.detach().double()
+    head_w, head_b = net.head.weight.detach().double(), net.head.bias.detach().double()
+    from_noise, from_condition, from_estimate = out.maps
+    return FusedOneStepPlan(
+        noise_shape=noise_shape,
+        in_weight=(torch.cat(net_in.maps[:2]) @ in_w.T).float().contiguous(),
+        in_bias=(net_in.const @ in_w.T + in_b).float(),
+        core=_level_weights(net, probe.recorder.c_noise),
+        out_weight=torch.cat([head_w.T @ from_estimate, from_noise, from_condition]).float().contiguous(),
+        out_bias=(head_b @ from_estimate + out.const).float(),
+    )
+
+
+@dataclass
+class _FusedLevel:
+    """One ODE level: ``h = x @ x_in + u``; the denoised ``hn @ head_out + x @ x_out + v`` (``x_out`` None where
+    the denoised trajectory does not read ``x``); ``u, v`` from the per-plan condition product at ``offset``."""
+
+    x_in: torch.Tensor
+    core: _PlanningWeights
+    head_out: torch.Tensor
+    x_out: torch.Tensor | None
+    offset: int
+
+
+@dataclass
+class FusedTeacherPlan:
+    """``plan(noise, condition)``: unit trajectory noise ``[B, T, D]`` as the general path draws it and
+    ``condition = [obs, y0, dy0][B, C]`` in env units -> ``[params, pos, vel][B, P + 2 T D]`` in env units."""
+
+    noise_shape: tuple[int, ...]  # per sample, as the general path draws it: (T, D)
+    sigmas: torch.Tensor  # the sampler's levels, ending at 0
+    solver: str
+    levels: dict[float, _FusedLevel]
+    final: _FusedLevel  # at sigmas[-2], answering the plan's parameters
+    width: int
+    condition_weight: torch.Tensor  # [C, sum of every level's W + Q]: everything the observation decides, at once
+    condition_bias: torch.Tensor
+    plan_weight: torch.Tensor  # [P, P + 2 T D]: the parameters' part of [params, pos, vel]
+
+    def plan(self, noise: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        batch = noise.shape[0]
+        conditioned = torch.addmm(self.condition_bias, condition, self.condition_weight)
+        width = self.width
+
+        def run(level: _FusedLevel, x: torch.Tensor) -> torch.Tensor:
+            u = conditioned[:, level.offset : level.offset + width]
+            core = _core(torch.addmm(u, x, level.x_in), level.core)
+            out_size = level.head_out.shape[1]
+            v = conditioned[:, level.offset + width : level.offset + width + out_size]
+            out = torch.addmm(v, core, level.head_out)
+            return out if level.x_out is None else out.addmm_(x, level.x_out)
+
+        x = noise.reshape(batch, -1) * float(self.sigmas[0])
+        x = sample_ode(lambda xt, s: run(self.levels[s], xt), x, self.sigmas[:-1], self.solver, True)
+        params = run(self.final, x)
+        rest = conditioned[:, -self.plan_weight.shape[1] :]
+        return torch.addmm(rest, params, self.plan_weight)
+
+
+def fuse_teacher(
+    model: TrajectoryDenoiser,
+    normalizer: Normalizer,
+    sigmas: torch.Tensor,
+    solver: str,
+    obs_steps: int,
+    obs_dim: int,
+) -> FusedTeacherPlan | None:
+    """The teacher's sampler as a :class:`FusedTeacherPlan`, or ``None`` where its pieces are not affine."""
+    steps, dof, num_params = model.shapes.pred_steps, model.shapes.dof, model.decoder.num_params
+    levels = sigmas.tolist()  # the floats sample_ode passes, so they key the levels exactly
+    probe = _Probe(model, normalizer, obs_steps, obs_dim)
+    traj = steps * dof
+    net = model.net
+    assert isinstance(net, ResidualMLP)
+    in_w, in_b = net.inp.weight.detach().double(), net.inp.bias.detach().double()
+    head_w, head_b = net.head.weight.detach().double(), net.head.bias.detach().double()
+
+    def level_fn(sigma: float, final: bool) -> Callable[[list[torch.Tensor]], list[torch.Tensor]]:
+        def fn(inputs: list[torch.Tensor]) -> list[torch.Tensor]:
+            x, condition, estimate = inputs
+            obs, y0, dy0 = probe.normalized(condition)
+            x = x.reshape(-1, steps, dof)
+            call = probe.model.final_params if final else probe.model
+            flat, out = probe.network_io(estimate, lambda: call(x, obs, y0, dy0, sigma))
+            return [flat, out.reshape(x.shape[0], -1)]
+
+        return fn
+
+    weights, biases, offset = [], [], 0
+
+    def fused_level(sigma: float, final: bool) -> _FusedLevel | None:
+        nonlocal offset
+        maps = _probe_affine(level_fn(sigma, final), [traj, probe.condition_size, num_params])
+        if maps is None:
+            return None
+        net_in, out = maps
+        from_x, from_condition, from_estimate = out.maps
+        weights.extend([net_in.maps[1] @ in_w.T, from_condition])
+        biases.extend([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const])
+        reads_x = bool(from_x.abs().max() > 0)
+        level = _FusedLevel(
+            x_in=(net_in.maps[0] @ in_w.T).float().contiguous(),
+            core=_level_weights(net, probe.recorder.c_noise),  # type: ignore[arg-type]
+            head_out=(head_w.T @ from_estimate).float().contiguous(),
+            x_out=from_x.float().contiguous() if reads_x else None,
+            offset=offset,
+        )
+        offset += net.inp.weight.shape[0] + from_estimate.shape[1]
+        return level
+
+    with torch.no_grad():
+        fused: dict[float, _FusedLevel] = {}
+        for sigma in levels[:-1]:
+            level = fused_level(sigma, final=False)
+            if level is None:
+                return None
+            fused[sigma] = level
+        final = fused_level(levels[-2], final=True)
+        if final is None:
+            return None
+
+        def plan_fn(inputs: list[torch.Tensor]) -> list[torch.Tensor]:
+            params, condition = inputs
+            _, y0, dy0 = probe.normalized(condition)
+            return [probe.env_plan(params, y0, dy0)]
+
+        plan_maps = _probe_affine(plan_fn, [num_params, probe.condition_size])
+        if plan_maps is None:
+            return None
+        (plan,) = plan_maps
+        weights.append(plan.maps[1])
+        biases.append(plan.const)
+    return FusedTeacherPlan(
+        noise_shape=(steps, dof),
+        sigmas=sigmas,
+        solver=solver,
+        levels=fused,
+        final=final,
+        width=int(net.inp.weight.shape[0]),
+        condition_weight=torch.cat(weights, dim=1).float().contiguous(),
+        condition_bias=torch.cat(biases).float(),
+        plan_weight=plan.maps[0].float().contiguous(),
+    )
