@@ -4,8 +4,9 @@
         runs/metaworld-push/student --plans 500
 
 ``PATH@N`` samples that policy with N steps instead of its own (``fodmp eval --sampler-steps N``): e.g. a
-teacher at MPD's evaluation setting of 35 ODE levels. One-step students plan through their fused form, as in
-``fodmp eval`` and ``serve``; ``--general`` also times each of them on the general path (``PATH [general]``).
+teacher at MPD's evaluation setting of 35 ODE levels. Residual-MLP policies (teachers, one-step students) plan
+through their fused form (``fused_plan.py``), as in ``fodmp eval`` and ``serve``; ``--general`` also times each of
+them on the general path, the sampler loop (``PATH [general]``).
 
 Plans use a fixed observation window from the policy's own normalizer range, after warm-up, on one
 intra-op thread (the serving default); the policies take turns plan by plan, so their ratios hold even when the
@@ -73,7 +74,7 @@ def measure(targets: list[str], plans: int, warmup: int, sequential: bool = Fals
     weights went through the caches, as on a robot where the simulator runs between plans. ``sequential``
     times each policy's plans back to back instead (warm caches: the best case)."""
     subjects = [Subject(t) for t in targets]
-    if general:  # each fused one-step student once more, planning the general way (the sampler loop)
+    if general:  # each fused policy once more, planning the general way (the sampler loop)
         subjects += [Subject(s.target, fused=False) for s in subjects if s.policy.planner == "fused"]
     for subject in subjects:
         for _ in range(warmup):
@@ -96,7 +97,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--sequential", action="store_true", help="each policy's plans back to back (warm caches)")
     parser.add_argument(
-        "--general", action="store_true", help="also time each fused one-step student on the general path"
+        "--general", action="store_true", help="also time each fused policy on the general path"
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/latency.json"))
     args = parser.parse_args()

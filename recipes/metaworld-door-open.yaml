@@ -21,8 +21,13 @@ eval:
 teacher:
   steps: 4000
   batch_size: 256
-  network: {kind: mlp, width: 512, depth: 3}
+  # Dropout 0.05, chosen on 200 seeds apart from the eval's (1100000-1100199): MPD 99.5% against 93.5% without it,
+  # FODMP 97.0% against 95.0%. Without it both failed on the same initial states, pressing into the door beside
+  # its handle. (It does not carry over: peg-insert-side's MPD read 87.5% with it against 95.5%.)
+  network: {kind: mlp, width: 512, depth: 3, dropout: 0.05}
   sampler: euler
   sampler_steps: 10
 distill:
   steps: 3000
+  # The teacher's shape, initialised from its weights, without its dropout (as recipes/pusht.yaml).
+  network: {kind: mlp, width: 512, depth: 3, dropout: 0.0}

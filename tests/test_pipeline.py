@@ -48,6 +48,7 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert set(report) >= EVAL_KEYS
     assert report["episodes"] == 2 and 0.0 <= report["success_rate"] <= 1.0
     assert report["sampler_steps"] == 10 and report["latency_ms"]["p50"] > 0
+    assert report["latency_ms"]["planner"] == "fused"  # the tiny recipe's MLP teacher (fused_plan.py)
     assert min(report["seeds"]) >= 1_000_000  # disjoint from collection seeds (all below 999_983)
     assert Path("stages/teacher/eval.json").exists()
     # per-seed scores (for paired comparisons) average to the report's score, seed for seed
@@ -70,6 +71,7 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert student["method"] == "fodmp" and student["variant"] == "paper"
     student_report = cli_json(capsys, "eval", "stages/student", "--episodes", "2")
     assert student_report["network_calls_per_plan"] == 1 and student_report["kind"] == "student"
+    assert student_report["latency_ms"]["planner"] == "fused"
     # --sampler-steps: the teacher at another ODE step count, reported beside (never over) eval.json.
     canonical = Path("stages/teacher/eval.json").read_bytes()
     three = cli_json(capsys, "eval", "stages/teacher", "--episodes", "1", "--sampler-steps", "3")
