@@ -96,9 +96,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--sequential", action="store_true", help="each policy's plans back to back (warm caches)")
-    parser.add_argument(
-        "--general", action="store_true", help="also time each fused policy on the general path"
-    )
+    parser.add_argument("--general", action="store_true", help="also time each fused policy on the general path")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/latency.json"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
