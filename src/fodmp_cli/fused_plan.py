@@ -32,11 +32,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from fodmp_cli.diffusion import sample_ode
-from fodmp_cli.nets.mlp import ResidualMLP, _PlanningWeights
+from fodmp_cli.nets.mlp import PlanningWeights, ResidualMLP
 
 if TYPE_CHECKING:
     from fodmp_cli.data.normalizer import Normalizer
@@ -93,15 +92,7 @@ def _probe_affine(fn: Callable[[list[torch.Tensor]], list[torch.Tensor]], sizes:
     return [_Affine(b.reshape(-1), m) for b, m in zip(base, maps, strict=True)]
 
 
-def _core(h: torch.Tensor, weights: _PlanningWeights) -> torch.Tensor:
-    """The residual MLP between its input Linear and its head (``_PlanningWeights.forward`` without those two)."""
-    width, eps = weights.width, weights.eps
-    for ln_weight, ln_bias, w1, b1, w2, b2 in weights.blocks:
-        h = h + F.linear(F.gelu(F.linear(F.layer_norm(h, width, ln_weight, ln_bias, eps), w1, b1)), w2, b2)
-    return F.layer_norm(h, width, *weights.out_norm, eps)
-
-
-def _level_weights(net: ResidualMLP, c_noise: torch.Tensor) -> _PlanningWeights:
+def _level_weights(net: ResidualMLP, c_noise: torch.Tensor) -> PlanningWeights:
     """The network's planning weights at one level (its FiLM folded in; the Linears' weights are the network's own,
     shared by every level)."""
     with torch.inference_mode():
@@ -171,13 +162,13 @@ class FusedOneStepPlan:
     noise_shape: tuple[int, ...]  # per sample, as the general path draws it: (P,) or (T, D)
     in_weight: torch.Tensor  # [N + C, W]: z @ in_weight + in_bias is the core's input
     in_bias: torch.Tensor
-    core: _PlanningWeights
+    network: PlanningWeights  # the core's weights at this level
     out_weight: torch.Tensor  # [W + N + C, P + 2 T D]: [core output, z] @ out_weight + out_bias
     out_bias: torch.Tensor
 
     def plan(self, noise: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         z = torch.cat([noise.reshape(noise.shape[0], -1), condition], dim=-1)
-        core = _core(torch.addmm(self.in_bias, z, self.in_weight), self.core)
+        core = self.network.core(torch.addmm(self.in_bias, z, self.in_weight))
         return torch.addmm(self.out_bias, torch.cat([core, z], dim=-1), self.out_weight)
 
 
@@ -214,7 +205,7 @@ def fuse_one_step_student(
         noise_shape=noise_shape,
         in_weight=(torch.cat(net_in.maps[:2]) @ in_w.T).float().contiguous(),
         in_bias=(net_in.const @ in_w.T + in_b).float(),
-        core=_level_weights(net, probe.recorder.c_noise),
+        network=_level_weights(net, probe.recorder.c_noise),
         out_weight=torch.cat([head_w.T @ from_estimate, from_noise, from_condition]).float().contiguous(),
         out_bias=(head_b @ from_estimate + out.const).float(),
     )
@@ -226,7 +217,7 @@ class _FusedLevel:
     the denoised trajectory does not read ``x``); ``u, v`` from the per-plan condition product at ``offset``."""
 
     x_in: torch.Tensor
-    core: _PlanningWeights
+    network: PlanningWeights  # the core's weights at this level
     head_out: torch.Tensor
     x_out: torch.Tensor | None
     offset: int
@@ -254,7 +245,7 @@ class FusedTeacherPlan:
 
         def run(level: _FusedLevel, x: torch.Tensor) -> torch.Tensor:
             u = conditioned[:, level.offset : level.offset + width]
-            core = _core(torch.addmm(u, x, level.x_in), level.core)
+            core = level.network.core(torch.addmm(u, x, level.x_in))
             out_size = level.head_out.shape[1]
             v = conditioned[:, level.offset + width : level.offset + width + out_size]
             out = torch.addmm(v, core, level.head_out)
@@ -310,7 +301,7 @@ def fuse_teacher(
         reads_x = bool(from_x.abs().max() > 0)
         level = _FusedLevel(
             x_in=(net_in.maps[0] @ in_w.T).float().contiguous(),
-            core=_level_weights(net, probe.recorder.c_noise),  # type: ignore[arg-type]
+            network=_level_weights(net, probe.recorder.c_noise),  # type: ignore[arg-type]
             head_out=(head_w.T @ from_estimate).float().contiguous(),
             x_out=from_x.float().contiguous() if reads_x else None,
             offset=offset,

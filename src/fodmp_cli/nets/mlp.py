@@ -45,7 +45,7 @@ class _FiLMBlock(nn.Module):
 
 
 @dataclass
-class _PlanningWeights:
+class PlanningWeights:
     """A planning forward's weights at one set of noise levels: the FiLM folded into each block's LayerNorm affine,
     ``(ln_weight, ln_bias, ff1_weight, ff1_bias, ff2_weight, ff2_bias)`` per block; the affine is ``[W]`` (one
     level for the whole batch, one fused LayerNorm kernel) or ``[B, W]``."""
@@ -60,15 +60,19 @@ class _PlanningWeights:
     def forward(self, flat: torch.Tensor) -> torch.Tensor:
         """The network on its flattened input, in functional calls: at batch 1 each module call's Python overhead
         is a sizeable part of a 512-wide layer's time. No dropout (inference only)."""
+        return F.linear(self.core(F.linear(flat, *self.inp)), *self.head)
+
+    def core(self, h: torch.Tensor) -> torch.Tensor:
+        """Between the input Linear and the head: the residual blocks and the output LayerNorm (the network's
+        nonlinear part; ``fused_plan.py`` folds everything around it into affine maps)."""
         width, eps = self.width, self.eps
-        h = F.linear(flat, *self.inp)
         for ln_weight, ln_bias, w1, b1, w2, b2 in self.blocks:
             if ln_weight.ndim == 1:
                 normed = F.layer_norm(h, width, ln_weight, ln_bias, eps)
             else:
                 normed = torch.addcmul(ln_bias, F.layer_norm(h, width, eps=eps), ln_weight)
             h = h + F.linear(F.gelu(F.linear(normed, w1, b1)), w2, b2)
-        return F.linear(F.layer_norm(h, width, *self.out_norm, eps), *self.head)
+        return F.layer_norm(h, width, *self.out_norm, eps)
 
 
 class ResidualMLP(nn.Module):
@@ -85,7 +89,7 @@ class ResidualMLP(nn.Module):
         self.head = nn.Linear(width, shapes.num_params)
         nn.init.zeros_(self.head.bias)
         nn.init.normal_(self.head.weight, std=0.02)
-        self._film_cache: dict[tuple, _PlanningWeights] = {}
+        self._film_cache: dict[tuple, PlanningWeights] = {}
 
     def _planning_modules(self) -> list[nn.Module]:
         """Every module whose weights planning reads, looked up afresh through ``_modules`` (plain dict lookups: a
@@ -113,7 +117,7 @@ class ResidualMLP(nn.Module):
         self._film_cache.clear()
         super()._load_from_state_dict(*args, **kwargs)  # type: ignore[arg-type]
 
-    def noise_conditioning(self, c_noise: torch.Tensor) -> _PlanningWeights:
+    def noise_conditioning(self, c_noise: torch.Tensor) -> PlanningWeights:
         """The network's weights for planning at noise levels ``c_noise[B]``, cached while planning.
 
         The FiLM layers are half the network's weights but a function of the noise level alone, so planning
@@ -142,7 +146,7 @@ class ResidualMLP(nn.Module):
                 first, last = block.ff[0], block.ff[3]
                 folded = (weight[0], bias[0]) if uniform else (weight, bias)
                 blocks.append((*folded, first.weight, first.bias, last.weight, last.bias))
-            cached = _PlanningWeights(
+            cached = PlanningWeights(
                 inp=(self.inp.weight, self.inp.bias),
                 blocks=blocks,
                 out_norm=(self.out_norm.weight, self.out_norm.bias),
