@@ -11,7 +11,7 @@ import torch
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.denoiser import build_denoiser
 from fodmp_cli.distill import build_student
-from fodmp_cli.fused_plan import fuse_one_step_student, fusion_refusal
+from fodmp_cli.fused_plan import NotFusable, fuse_one_step_student, fuse_policy_model, fusion_refusal
 from fodmp_cli.policy import Policy
 
 STEPS, DOF, OBS_STEPS, OBS_DIM = 8, 2, 2, 3
@@ -47,15 +47,17 @@ def model_meta(variant: str, decoder: str, network: str = "mlp", projection: boo
     }
 
 
-def random_weights_tensors(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+NORMALIZER = Normalizer(
+    {"obs": torch.tensor([0.5, -2.0, 10.0]), "traj": torch.tensor([1.0, -3.0])},
+    {"obs": torch.tensor([2.0, 0.5, 30.0]), "traj": torch.tensor([0.2, 4.0])},
+)
+
+
+def random_weights_tensors(model: torch.nn.Module, normalizer: Normalizer = NORMALIZER) -> dict[str, torch.Tensor]:
     """Random (not initial: the head starts near zero, FiLM at zero) weights and a non-trivial normalizer."""
     with torch.no_grad():
         for param in model.parameters():
             param.add_(0.3 * torch.randn_like(param))
-    normalizer = Normalizer(
-        {"obs": torch.tensor([0.5, -2.0, 10.0]), "traj": torch.tensor([1.0, -3.0])},
-        {"obs": torch.tensor([2.0, 0.5, 30.0]), "traj": torch.tensor([0.2, 4.0])},
-    )
     return {f"model.{k}": v for k, v in model.state_dict().items()} | normalizer.state_tensors()
 
 
@@ -75,13 +77,24 @@ def student_policy(variant: str, decoder: str, *, fused: bool = True, steps: int
     return Policy(policy_meta("student", method, meta, sampler), tensors, seed=3, sampler_steps=override, fused=fused)
 
 
-def teacher_policy(decoder: str, solver: str, *, fused: bool = True, network: str = "mlp") -> Policy:
+def teacher_policy(
+    decoder: str,
+    solver: str,
+    *,
+    fused: bool = True,
+    network: str = "mlp",
+    steps: int | None = None,
+    precond: str | None = None,
+) -> Policy:
     meta = model_meta("trajectory", decoder, network=network)
+    if precond is not None:
+        meta["precond"]["kind"] = precond
     torch.manual_seed(0)
     tensors = random_weights_tensors(build_denoiser(meta))
     sampler = {"solver": solver, "steps": 4, "sigma_max": 5.0, "sigma_min": 0.05, "rho": 7.0}
     method = "mpd" if decoder != "chunk" else "dp"
-    return Policy(policy_meta("teacher", method, meta, sampler), tensors, seed=3, fused=fused)
+    meta = policy_meta("teacher", method, meta, sampler)
+    return Policy(meta, tensors, seed=3, sampler_steps=steps, fused=fused)
 
 
 def assert_same_plans(fused: Policy, general: Policy) -> None:
@@ -127,6 +140,22 @@ def test_the_fused_teacher_plan_is_the_general_paths_plan(decoder: str, solver: 
     assert_same_plans(teacher_policy(decoder, solver), teacher_policy(decoder, solver, fused=False))
 
 
+@pytest.mark.parametrize(
+    ("decoder", "solver", "steps", "precond"),
+    [
+        ("prodmp", "euler", 1, None),  # mpd@1: no ODE step, the last level only
+        ("prodmp", "heun", 7, None),  # another step count than the file's (fodmp eval --sampler-steps)
+        ("bspline", "euler", None, None),
+        ("prodmp", "heun", None, "edm"),  # a skip term through the ProDMP decoder's fit
+    ],
+)
+def test_fused_teachers_follow_step_overrides_decoders_and_preconditioning(
+    decoder: str, solver: str, steps: int | None, precond: str | None
+) -> None:
+    fused = teacher_policy(decoder, solver, steps=steps, precond=precond)
+    assert_same_plans(fused, teacher_policy(decoder, solver, fused=False, steps=steps, precond=precond))
+
+
 @pytest.mark.parametrize("kind", ["student", "teacher"])
 def test_the_fused_plan_reads_every_input(kind: str) -> None:
     """Each of obs, y0 and dy0 changes the plan: no input was folded away as a constant."""
@@ -153,17 +182,76 @@ def test_policies_fusion_does_not_know_plan_the_general_way() -> None:
     assert refusal is not None and "teacher network" in refusal
 
 
-def test_a_student_whose_pieces_are_not_affine_is_not_fused() -> None:
+def bend(model: torch.nn.Module, decode: object) -> type:
+    """Give ``model``'s decoder another ``decode`` (a subclass, so the probe's deep copy keeps it); returns the old
+    class."""
+    old = type(model.decoder)
+    model.decoder.__class__ = type("Bent", (old,), {"decode": decode})
+    return old
+
+
+def refusal(policy: Policy) -> str | None:
+    args = (policy.model, policy.kind, policy.normalizer, policy.sampler, policy._teacher_sigmas, OBS_STEPS, OBS_DIM)
+    plan, why = fuse_policy_model(*args)
+    assert (plan is None) == (why is not None)
+    return why
+
+
+@pytest.mark.parametrize("kind", ["student", "teacher"])
+def test_a_model_whose_pieces_are_not_affine_is_not_fused(kind: str) -> None:
     """The maps are probed, not assumed: a decoder with a nonlinearity fails the affinity check."""
+    policy = student_policy("paper", "prodmp", fused=False) if kind == "student" else teacher_policy("prodmp", "euler")
+    assert refusal(policy) is None
+
+    def tanh_decode(self, params, y0, dy0):  # type: ignore[no-untyped-def]
+        pos, vel = super(type(self), self).decode(params, y0, dy0)
+        return torch.tanh(pos), vel
+
+    old = bend(policy.model, tanh_decode)
+    assert "not affine" in str(refusal(policy))
+    policy.model.decoder.__class__ = old
+    assert refusal(policy) is None
+
+
+def test_the_affinity_check_samples_where_the_inputs_lie() -> None:
+    """A clamp on the normalized initial state is flat around env zero when the normalizer's range is far from zero
+    (every probe saturates it): the check must also sample the normalizer's range, where it bends."""
+    far = Normalizer(
+        {"obs": torch.tensor([0.5, -2.0, 10.0]), "traj": torch.tensor([300.0, -300.0])},
+        {"obs": torch.tensor([2.0, 0.5, 30.0]), "traj": torch.tensor([10.0, 10.0])},
+    )
+    meta = model_meta("paper", "prodmp")
+    torch.manual_seed(0)
+    policy = Policy(
+        policy_meta("student", "fodmp", meta, {"steps": 1, "grid_size": 10, "noise": "standard_normal"}),
+        random_weights_tensors(build_student(meta), far),
+        fused=False,
+    )
+
+    def clamped_decode(self, params, y0, dy0):  # type: ignore[no-untyped-def]
+        return super(type(self), self).decode(params, y0.clamp(-1, 1), dy0)
+
+    bend(policy.model, clamped_decode)
+    assert "not affine" in str(refusal(policy))
+
+
+def test_a_model_the_probe_cannot_run_or_that_calls_its_network_twice_plans_the_general_way() -> None:
     policy = student_policy("paper", "prodmp", fused=False)
-    decoder_class = type(policy.model.decoder)
 
-    class BentDecoder(decoder_class):  # type: ignore[misc, valid-type]
-        def decode(self, params, y0, dy0):  # type: ignore[no-untyped-def]
-            pos, vel = super().decode(params, y0, dy0)
-            return torch.tanh(pos), vel
+    def float32_decode(self, params, y0, dy0):  # type: ignore[no-untyped-def]
+        pos, vel = super(type(self), self).decode(params, y0, dy0)
+        return pos @ torch.eye(pos.shape[-1]), vel  # float32 constant: the float64 probe cannot multiply it
 
-    policy.model.decoder.__class__ = BentDecoder
-    assert fuse_one_step_student(policy.model, policy.normalizer, policy.sampler, OBS_STEPS, OBS_DIM) is None
-    policy.model.decoder.__class__ = decoder_class
-    assert fuse_one_step_student(policy.model, policy.normalizer, policy.sampler, OBS_STEPS, OBS_DIM) is not None
+    old = bend(policy.model, float32_decode)
+    assert "probing the model failed (RuntimeError" in str(refusal(policy))
+    policy.model.decoder.__class__ = old
+    student_class = type(policy.model)
+
+    def twice(self, net, x, obs, y0, dy0, sigma):  # type: ignore[no-untyped-def]
+        first = student_class._denoised_params(self, net, x, obs, y0, dy0, sigma)
+        return student_class._denoised_params(self, net, x + first.sum(), obs, y0, dy0, sigma)
+
+    policy.model.__class__ = type("Twice", (student_class,), {"_denoised_params": twice})
+    assert "calls the network 2 times" in str(refusal(policy))
+    with pytest.raises(NotFusable):
+        fuse_one_step_student(policy.model, policy.normalizer, policy.sampler, OBS_STEPS, OBS_DIM)

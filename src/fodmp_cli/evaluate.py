@@ -298,8 +298,8 @@ def summarize(
             "plans": len(plan_ms),
             "batch": 1,
             "includes": "network + decode, after warm-up",
-            # fused: a one-step student's plan as two affine maps around its network (fused_plan.py); general:
-            # the sampler loop. Reports written before the fused planner existed have no such field.
+            # fused: affine maps around the network's core (fused_plan.py; MLP teachers and one-step students);
+            # general: the sampler loop. Reports written before the fused planner existed have no such field.
             "planner": "/".join(sorted({str(r.get("planner", "general")) for r in results})),
         },
         "smoothness": smooth,

@@ -15,9 +15,10 @@ the core and one out of it, with everything that depends only on the observation
 (:class:`FusedTeacherPlan`). The ODE arithmetic itself is the general path's (``diffusion.sample_ode``).
 
 The maps are not re-derived by hand: they are read off the model's own code, run in float64 with the network
-replaced by a recorder, by probing with unit vectors, then checked for affinity on random inputs. A model whose
-pieces are not affine (a decoder someone adds later, say) is refused and plans through the general path, as does
-any network but the residual MLP.
+replaced by a recorder, by probing with unit vectors, then checked for affinity on random inputs, around zero and
+where real inputs lie (the normalizer's range). A model whose pieces are not affine (a decoder someone adds later,
+say), that calls its network other than once per step, or that the probe cannot run, is refused and plans through
+the general path, as does any network but the residual MLP.
 
 The maps fold the weights as they were when built (the core's Linears are the network's own tensors): a
 :class:`~fodmp_cli.policy.Policy` builds them from its file's weights and never changes them.
@@ -55,13 +56,29 @@ class _NetworkRecorder(nn.Module):
         self.flat: torch.Tensor | None = None
         self.c_noise: torch.Tensor | None = None
         self.output: torch.Tensor | None = None
+        self.calls = 0
 
     def forward(self, x: torch.Tensor, obs: torch.Tensor, state: torch.Tensor, c_noise: torch.Tensor) -> torch.Tensor:
         batch = x.shape[0]
         self.flat = torch.cat([x.reshape(batch, -1), obs.reshape(batch, -1), state], dim=-1)
         self.c_noise = c_noise
+        self.calls += 1
         assert self.output is not None
         return self.output.expand(batch, -1)
+
+
+class NotFusable(Exception):
+    """A model's planning step is not one network call between affine maps; it plans the general way."""
+
+
+@dataclass(frozen=True)
+class _Input:
+    """One input of a probed map: its size and where real inputs lie (``centre``, ``spread`` per entry), which is
+    where the affinity check samples: a clamp far from zero would look affine around zero."""
+
+    size: int
+    centre: torch.Tensor | float = 0.0
+    spread: torch.Tensor | float = 1.0
 
 
 @dataclass
@@ -72,23 +89,27 @@ class _Affine:
     maps: list[torch.Tensor]  # [n_i, Q]
 
 
-def _probe_affine(fn: Callable[[list[torch.Tensor]], list[torch.Tensor]], sizes: Sequence[int]) -> list[_Affine] | None:
-    """Each output of ``fn`` (float64 inputs ``[B, n_i]`` -> outputs ``[B, Q_j]``) as an affine map of the inputs,
-    or ``None`` where one is not affine."""
-    zeros = [torch.zeros(1, n, dtype=F64) for n in sizes]
+def _probe_affine(fn: Callable[[list[torch.Tensor]], list[torch.Tensor]], inputs: Sequence[_Input]) -> list[_Affine]:
+    """Each output of ``fn`` (float64 inputs ``[B, n_i]`` -> outputs ``[B, Q_j]``) as an affine map of the inputs;
+    :class:`NotFusable` where one is not affine, around zero or where the inputs lie."""
+    zeros = [torch.zeros(1, spec.size, dtype=F64) for spec in inputs]
     base = fn(zeros)
     maps: list[list[torch.Tensor]] = [[] for _ in base]
-    for i, n in enumerate(sizes):
-        probes = [z.expand(n, -1) for z in zeros]
-        probes[i] = torch.eye(n, dtype=F64)
+    for i, spec in enumerate(inputs):
+        probes = [z.expand(spec.size, -1) for z in zeros]
+        probes[i] = torch.eye(spec.size, dtype=F64)
         for j, out in enumerate(fn(probes)):
             maps[j].append(out - base[j])
     generator = torch.Generator().manual_seed(0)
-    inputs = [torch.randn(8, n, dtype=F64, generator=generator) * 3 for n in sizes]
-    for j, out in enumerate(fn(inputs)):
-        predicted = base[j] + sum(x @ m for x, m in zip(inputs, maps[j], strict=True))
-        if not (out - predicted).abs().max() <= _AFFINE_TOLERANCE * (1 + out.abs().max()):
-            return None
+    for centred in (False, True):
+        points = []
+        for spec in inputs:
+            noise = torch.randn(8, spec.size, dtype=F64, generator=generator) * 3
+            points.append(spec.centre + spec.spread * noise if centred else noise)
+        for j, out in enumerate(fn(points)):
+            predicted = base[j] + sum(x @ m for x, m in zip(points, maps[j], strict=True))
+            if not (out - predicted).abs().max() <= _AFFINE_TOLERANCE * (1 + out.abs().max()):
+                raise NotFusable("a planning step is not affine around the network")
     return [_Affine(b.reshape(-1), m) for b, m in zip(base, maps, strict=True)]
 
 
@@ -146,11 +167,20 @@ class _Probe:
         env_pos = (pos * self.traj_scale + self.traj_offset).reshape(batch, -1)
         return torch.cat([params, env_pos, (vel * self.traj_scale).reshape(batch, -1)], dim=-1)
 
+    @property
+    def condition(self) -> _Input:
+        """Where real ``[obs, y0, dy0]`` lie: the normalizer's offsets, a scale either side."""
+        obs_centre = self.obs_offset.repeat(self.obs_steps)
+        centre = torch.cat([obs_centre, self.traj_offset, torch.zeros_like(self.traj_offset)])
+        spread = torch.cat([self.obs_scale.repeat(self.obs_steps), self.traj_scale, self.traj_scale])
+        return _Input(self.condition_size, centre, spread)
+
     def network_io(self, estimate: torch.Tensor, run: Callable[[], torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """Run ``run`` with the network answering ``estimate``: (the network's input, ``run``'s result)."""
-        self.recorder.output = estimate
+        self.recorder.output, self.recorder.calls = estimate, 0
         result = run()
-        assert self.recorder.flat is not None
+        if self.recorder.calls != 1 or self.recorder.flat is None:
+            raise NotFusable(f"a planning step calls the network {self.recorder.calls} times, not once")
         return self.recorder.flat, result
 
 
@@ -174,8 +204,8 @@ class FusedOneStepPlan:
 
 def fuse_one_step_student(
     model: ConsistencyStudent, normalizer: Normalizer, sampler: Mapping[str, Any], obs_steps: int, obs_dim: int
-) -> FusedOneStepPlan | None:
-    """The student's one-step plan as a :class:`FusedOneStepPlan`, or ``None`` where its pieces are not affine."""
+) -> FusedOneStepPlan:
+    """The student's one-step plan as a :class:`FusedOneStepPlan`; :class:`NotFusable` where it is not one."""
     steps, dof, num_params = model.shapes.pred_steps, model.shapes.dof, model.decoder.num_params
     sigma = model.sampling_sigmas(1, int(sampler["grid_size"]), float(sampler.get("rho", 7.0)))[0]
     paper = model.variant == "paper"
@@ -192,10 +222,7 @@ def fuse_one_step_student(
         return [flat, probe.env_plan(params, y0, dy0)]
 
     with torch.no_grad():
-        maps = _probe_affine(student, [math.prod(noise_shape), probe.condition_size, num_params])
-    if maps is None:
-        return None
-    net_in, out = maps
+        net_in, out = _probe_affine(student, [_Input(math.prod(noise_shape)), probe.condition, _Input(num_params)])
     net = model.net
     assert isinstance(net, ResidualMLP) and probe.recorder.c_noise is not None
     in_w, in_b = net.inp.weight.detach().double(), net.inp.bias.detach().double()
@@ -265,8 +292,8 @@ def fuse_teacher(
     solver: str,
     obs_steps: int,
     obs_dim: int,
-) -> FusedTeacherPlan | None:
-    """The teacher's sampler as a :class:`FusedTeacherPlan`, or ``None`` where its pieces are not affine."""
+) -> FusedTeacherPlan:
+    """The teacher's sampler as a :class:`FusedTeacherPlan`; :class:`NotFusable` where it is not one."""
     steps, dof, num_params = model.shapes.pred_steps, model.shapes.dof, model.decoder.num_params
     levels = sigmas.tolist()  # the floats sample_ode passes, so they key the levels exactly
     probe = _Probe(model, normalizer, obs_steps, obs_dim)
@@ -289,12 +316,11 @@ def fuse_teacher(
 
     weights, biases, offset = [], [], 0
 
-    def fused_level(sigma: float, final: bool) -> _FusedLevel | None:
+    def fused_level(sigma: float, final: bool) -> _FusedLevel:
         nonlocal offset
-        maps = _probe_affine(level_fn(sigma, final), [traj, probe.condition_size, num_params])
-        if maps is None:
-            return None
-        net_in, out = maps
+        # The noisy trajectory at this level: normalized positions plus noise of std sigma.
+        x = _Input(traj, 0.0, 1.0 + sigma)
+        net_in, out = _probe_affine(level_fn(sigma, final), [x, probe.condition, _Input(num_params)])
         from_x, from_condition, from_estimate = out.maps
         weights.extend([net_in.maps[1] @ in_w.T, from_condition])
         biases.extend([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const])
@@ -310,25 +336,15 @@ def fuse_teacher(
         return level
 
     with torch.no_grad():
-        fused: dict[float, _FusedLevel] = {}
-        for sigma in levels[:-1]:
-            level = fused_level(sigma, final=False)
-            if level is None:
-                return None
-            fused[sigma] = level
+        fused = {sigma: fused_level(sigma, final=False) for sigma in levels[:-1]}
         final = fused_level(levels[-2], final=True)
-        if final is None:
-            return None
 
         def plan_fn(inputs: list[torch.Tensor]) -> list[torch.Tensor]:
             params, condition = inputs
             _, y0, dy0 = probe.normalized(condition)
             return [probe.env_plan(params, y0, dy0)]
 
-        plan_maps = _probe_affine(plan_fn, [num_params, probe.condition_size])
-        if plan_maps is None:
-            return None
-        (plan,) = plan_maps
+        (plan,) = _probe_affine(plan_fn, [_Input(num_params), probe.condition])
         weights.append(plan.maps[1])
         biases.append(plan.const)
     return FusedTeacherPlan(
@@ -342,3 +358,27 @@ def fuse_teacher(
         condition_bias=torch.cat(biases).float(),
         plan_weight=plan.maps[0].float().contiguous(),
     )
+
+
+def fuse_policy_model(
+    model: nn.Module,
+    kind: str,
+    normalizer: Normalizer,
+    sampler: Mapping[str, Any],
+    teacher_sigmas: Callable[[], torch.Tensor],
+    obs_steps: int,
+    obs_dim: int,
+) -> tuple[FusedOneStepPlan | FusedTeacherPlan | None, str | None]:
+    """A policy model's fused plan, or ``(None, why not)``. Probing that fails in any way (a decoder whose arithmetic
+    the float64 probe copy cannot run, say) is a refusal too: the general path plans every model."""
+    refusal = fusion_refusal(model, kind, sampler)
+    if refusal is not None:
+        return None, refusal
+    try:
+        if kind == "student":
+            return fuse_one_step_student(model, normalizer, sampler, obs_steps, obs_dim), None  # type: ignore[arg-type]
+        return fuse_teacher(model, normalizer, teacher_sigmas(), sampler["solver"], obs_steps, obs_dim), None  # type: ignore[arg-type]
+    except NotFusable as exc:
+        return None, str(exc)
+    except (RuntimeError, TypeError, ValueError) as exc:
+        return None, f"probing the model failed ({type(exc).__name__}: {exc})"

@@ -119,7 +119,7 @@ class Policy:
         fused: bool = True,
     ) -> None:
         from fodmp_cli.denoiser import build_denoiser
-        from fodmp_cli.fused_plan import fuse_one_step_student, fuse_teacher, fusion_refusal
+        from fodmp_cli.fused_plan import fuse_policy_model
 
         self.meta = meta
         self.kind = meta["kind"]
@@ -157,12 +157,11 @@ class Policy:
         self._obs_offset, self._obs_scale = f32(norm.offsets["obs"]), f32(norm.scales["obs"])
         self._traj_offset, self._traj_scale = f32(norm.offsets["traj"]), f32(norm.scales["traj"])
         self._fused: FusedOneStepPlan | FusedTeacherPlan | None = None
-        if fused and fusion_refusal(self.model, self.kind, self.sampler) is None:
-            if self.kind == "student":
-                self._fused = fuse_one_step_student(self.model, norm, self.sampler, self.obs_steps, self.obs_dim)
-            else:
-                sigmas, solver = self._teacher_sigmas(), self.sampler["solver"]
-                self._fused = fuse_teacher(self.model, norm, sigmas, solver, self.obs_steps, self.obs_dim)
+        self.fusion_refusal: str | None = "fused planning was turned off"  # why the general path plans, if it does
+        if fused:
+            self._fused, self.fusion_refusal = fuse_policy_model(
+                self.model, self.kind, norm, self.sampler, self._teacher_sigmas, self.obs_steps, self.obs_dim
+            )
 
     @classmethod
     def from_file(
