@@ -95,6 +95,9 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert both["written_to"].endswith("eval-steps2-act1.json")
     assert both["latency_ms"]["plans"] == both["episode_steps"][0]  # a plan at every step
     assert Path("stages/teacher/eval.json").read_bytes() == canonical
+    text_out = ["eval", "stages/teacher", "--episodes", "1", "--act-steps", "2", "--quiet"]
+    assert main(text_out) == 0
+    assert "(10 network calls, fused planner, 2 steps of each plan executed)" in capsys.readouterr().out
     assert main(["eval", "stages/teacher", "--episodes", "1", "--act-steps", "17", "--quiet"]) == 2
     assert "a plan of this policy has 16 steps, so execute 1 to 16" in capsys.readouterr().err
 

@@ -74,7 +74,8 @@ def eval_command(
         f"{report['method']} on {report['env']}: success {report['success_rate']:.1%} "
         f"(95% CI {report['success_ci95'][0]:.1%}-{report['success_ci95'][1]:.1%}) over {report['episodes']} episodes, "
         f"mean score {report['mean_score']:.3f}, plan latency p50 {lat['p50']:.2f} ms / p99 {lat['p99']:.2f} ms "
-        f"({report['network_calls_per_plan']} network calls, {report['act_steps']} steps of each plan executed)"
+        f"({report['network_calls_per_plan']} network calls, {lat['planner']} planner, {report['act_steps']} steps of "
+        "each plan executed)"
     )
     emit(report, as_json, text)
 
