@@ -31,3 +31,9 @@ distill:
   steps: 3000
   # The teacher's shape, initialised from its weights, without its dropout (as recipes/pusht.yaml).
   network: {kind: mlp, width: 512, depth: 3, dropout: 0.0}
+  # The endpoint term at the teacher's own closed-loop states: `fodmp run` records 60 of its episodes (seeds
+  # 1200000-1200059, apart from every eval's) as a stage before distill. FODMP 100% on the choosing seeds and on the
+  # held-out ones, against 97.0% and 96.0% without the term; with the demonstrations' states jittered instead
+  # (endpoint_obs_noise 0.1, as Push-T) 96.5% on the choosing seeds.
+  endpoint_weight: 1.0
+  endpoint_rollouts: {episodes: 60, seed: 1200000}

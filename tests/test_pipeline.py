@@ -340,6 +340,50 @@ def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
     assert capsys.readouterr().out.count("(1 calls, 8 steps of each plan executed)") == 1
 
 
+def test_run_records_the_teachers_rollouts_for_the_endpoint_term(
+    workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`distill.endpoint_rollouts`: a stage between the teacher and distill records the teacher's own closed-loop
+    plan inputs, which the endpoint term draws its states from; the stage and distill are cached like the others."""
+    monkeypatch.chdir(workdir)
+    sets = ["distill.run_dir=runs/{name}/student-rollouts", "distill.steps=4", "distill.endpoint_weight=1.0"]
+    args = [x for item in [*sets, "distill.endpoint_rollouts.episodes=2"] for x in ("--set", item)]
+    first = cli_json(capsys, "run", RECIPE, *args)
+    assert list(first["stages"]) == ["collect", "train-teacher", "record-rollouts", "distill"]
+    assert first["stages"]["record-rollouts"]["status"] == "ran" and first["stages"]["distill"]["status"] == "ran"
+    rollouts = Path("runs/metaworld-reach-tiny/teacher-rollouts")
+    assert json.loads((rollouts / "eval.json").read_text())["seeds"] == [1_200_000, 1_200_001]
+    recorded = read_policy_metadata(Path("runs/metaworld-reach-tiny/student-rollouts/policy.safetensors"))
+    assert recorded["endpoint_observations"]["path"] == str(rollouts / "plan-inputs.safetensors")
+    assert recorded["endpoint_observations"]["seeds"] == [1_200_000, 1_200_001]
+    # Up to date: distill's key digests the recorded file, which the first run made only after computing keys.
+    second = cli_json(capsys, "run", RECIPE, *args)
+    assert {s["status"] for s in second["stages"].values()} == {"skipped"}
+    # Other rollouts re-record them and re-distil.
+    more = [x for item in [*sets, "distill.endpoint_rollouts.episodes=3"] for x in ("--set", item)]
+    third = cli_json(capsys, "run", RECIPE, *more)
+    assert [third["stages"][s]["status"] for s in ("train-teacher", "record-rollouts", "distill")] == [
+        "skipped",
+        "ran",
+        "ran",
+    ]
+    # The rollouts' seeds are training seeds now: eval refuses the student on them.
+    assert main(["eval", "runs/metaworld-reach-tiny/student-rollouts", "--seed", "1200000", "--quiet"]) == 2
+    capsys.readouterr()
+    # Refused by name: rollouts on the eval's seeds, without the endpoint term, or beside a recorded file.
+    for extra, message in (
+        (["distill.endpoint_rollouts.seed=1000001"], "overlap the eval's"),
+        (["distill.endpoint_weight=0", "distill.endpoint_rollouts.episodes=2"], "need endpoint_weight > 0"),
+        (["distill.endpoint_rollouts.episodes=2", "distill.endpoint_observations=x.safetensors"], "not both"),
+    ):
+        assert main(["run", RECIPE, *args, *[x for item in extra for x in ("--set", item)], "--quiet"]) == 2
+        assert message in capsys.readouterr().err
+    # `fodmp distill` alone reads the recorded file, and names what records it where there is none.
+    elsewhere = ["--set", "distill.endpoint_rollouts.run_dir=runs/none"]
+    assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x", "--quiet"]) == 2
+    assert "are not recorded yet: `fodmp run` records them" in capsys.readouterr().err
+
+
 def test_stage_errors_exit_2(
     workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

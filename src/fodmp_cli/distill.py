@@ -471,7 +471,14 @@ def _endpoint_pool(
     from fodmp_cli.data.plan_inputs import load_plan_inputs
 
     model = teacher_meta["model"]
-    path = recipe.path(str(recipe.distill.endpoint_observations))
+    path = recipe.path(str(recipe.distill.endpoint_observations_file))
+    rollouts = recipe.distill.endpoint_rollouts
+    if rollouts is not None and not path.exists():
+        raise UserError(
+            f"{path}: the teacher's rollouts (distill.endpoint_rollouts) are not recorded yet: `fodmp run` records "
+            f"them, or `fodmp eval TEACHER --seed {rollouts.seed} --episodes {rollouts.episodes} "
+            f"--record-inputs {path}`"
+        )
     raw, meta = load_plan_inputs(path, int(model["obs_steps"]), int(model["obs_dim"]), int(model["dof"]))
     recorded, wanted = meta.get("env") or {}, teacher_meta["env"]
     if recorded.get("name") != wanted["name"]:
@@ -609,7 +616,9 @@ def distill(
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
     settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
-    pool, pool_info = _endpoint_pool(recipe, teacher_meta, normalizer) if cfg.endpoint_observations else (None, None)
+    pool, pool_info = (
+        _endpoint_pool(recipe, teacher_meta, normalizer) if cfg.endpoint_observations_file else (None, None)
+    )
     task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg, teacher_meta["sampler"], pool)
     run_dir = out or recipe.path(cfg.run_dir)
     try:

@@ -51,7 +51,7 @@ def _input_files_digest(recipe: Recipe, stage: str) -> str:
     if stage != "distill":
         return ""
     digests = []
-    for name in (recipe.distill.endpoint_observations, recipe.distill.init_from):
+    for name in (recipe.distill.endpoint_observations_file, recipe.distill.init_from):
         try:  # a file, or a run directory's policy file, as distill reads it
             digests.append(file_sha256(resolve_policy_path(recipe.path(name))) if name else "")
         except UserError:
@@ -196,6 +196,36 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         aliases=aliases["train-teacher"],
     )
     record("train-teacher", result, how)
+    rollouts = recipe.distill.endpoint_rollouts
+    if rollouts is not None:
+        rollouts_dir = recipe.path(rollouts.run_dir)
+
+        def record_rollouts(resume: bool) -> dict[str, Any]:
+            rollouts_dir.mkdir(parents=True, exist_ok=True)
+            rep = evaluate(
+                teacher_dir,
+                episodes=rollouts.episodes,
+                seed=rollouts.seed,
+                workers=rollouts.workers,
+                max_steps=recipe.eval.max_steps,
+                out=rollouts_dir / "eval.json",
+                quiet=quiet,
+                record_inputs=rollouts_dir / "plan-inputs.safetensors",
+                act_steps=recipe_act_steps(teacher_dir, recipe.horizon.act),
+            )
+            return {
+                "episodes": rep["episodes"],
+                "success_rate": rep["success_rate"],
+                "plans": rep["latency_ms"]["plans"],
+            }
+
+        # The teacher's closed loop at the recipe's act and episode length, on the rollouts' seeds.
+        rollout_digest = recipe.section_digest(["distill.endpoint_rollouts", "horizon.act", "eval.max_steps"])
+        rollout_key = hashlib.sha256((keys["train-teacher"] + rollout_digest).encode()).hexdigest()
+        result, how = run_stage("record-rollouts", rollouts_dir, rollout_key, quiet, record_rollouts)
+        record("record-rollouts", result, how)
+        # distill's key digests the recorded file, which exists only now
+        keys = stage_keys(recipe)
     result, how = run_stage(
         "distill",
         student_dir,

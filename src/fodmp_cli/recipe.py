@@ -138,6 +138,23 @@ class TeacherSection(Section):
         return self
 
 
+class RolloutsSection(Section):
+    """The teacher's own closed-loop rollouts, recorded by ``fodmp run`` for ``distill.endpoint_rollouts``."""
+
+    run_dir: str = "runs/{name}/teacher-rollouts"
+    episodes: int = Field(60, ge=1)
+    seed: int = Field(
+        1_200_000,
+        ge=0,
+        description="first rollout episode seed; must lie apart from the eval's (the rollouts' states become training "
+        "data, and eval refuses the student on them)",
+    )
+    workers: int = Field(1, ge=1)
+
+    def plan_inputs(self) -> str:
+        return f"{self.run_dir}/plan-inputs.safetensors"
+
+
 class DistillSection(Section):
     run_dir: str = "runs/{name}/student"
     variant: Literal["trajectory", "paper"] = Field(
@@ -210,6 +227,12 @@ class DistillSection(Section):
         "observations and initial states the endpoint term draws instead of the batch's: the teacher is asked, and "
         "the student taught, at states its closed-loop control reaches. None (default): the batch's",
     )
+    endpoint_rollouts: RolloutsSection | None = Field(
+        None,
+        description="`fodmp run` records the teacher's own closed-loop plan inputs (the recipe's eval settings and "
+        "act, on these seeds) as a stage before distill, and the endpoint term draws its states from them, as "
+        "endpoint_observations would from a file recorded by hand. None (default): no such stage",
+    )
     inference_steps: int = Field(1, ge=1, le=3)
     network: NetworkSection | None = Field(
         None,
@@ -241,14 +264,26 @@ class DistillSection(Section):
             )
         if self.skip >= self.grid_size:
             raise ValueError(f"skip ({self.skip}) must be smaller than grid_size ({self.grid_size})")
-        if (self.endpoint_obs_noise > 0 or self.endpoint_observations) and self.endpoint_weight <= 0:
-            raise ValueError("endpoint_obs_noise and endpoint_observations need endpoint_weight > 0")
+        if self.endpoint_observations and self.endpoint_rollouts:
+            raise ValueError(
+                "give endpoint_observations (a recorded file) or endpoint_rollouts (recorded by fodmp run), not both"
+            )
+        if (self.endpoint_obs_noise > 0 or self.endpoint_observations_file) and self.endpoint_weight <= 0:
+            raise ValueError("endpoint_obs_noise, endpoint_observations and endpoint_rollouts need endpoint_weight > 0")
         if self.endpoint_weight > 0 and self.variant == "paper" and self.top_input != "noise_projection":
             raise ValueError(
                 f"endpoint_weight needs the student's noise to stand for the teacher's: variant trajectory or "
                 f"paper_top_input noise_projection (this recipe's top input is {self.top_input})"
             )
         return self
+
+    @property
+    def endpoint_observations_file(self) -> str | None:
+        """The plan-inputs file the endpoint term draws its states from: ``endpoint_observations``, or the file
+        the ``endpoint_rollouts`` stage writes."""
+        if self.endpoint_rollouts is not None:
+            return self.endpoint_rollouts.plan_inputs()
+        return self.endpoint_observations
 
     @property
     def top_input(self) -> str:
@@ -294,6 +329,19 @@ class Recipe(Section):
     serve: ServeSection = ServeSection()
 
     _env_config: PluginConfig | None = PrivateAttr(None)
+
+    @model_validator(mode="after")
+    def _rollouts_apart_from_eval(self) -> Recipe:
+        rollouts = self.distill.endpoint_rollouts
+        if rollouts is not None:
+            first, last = rollouts.seed, rollouts.seed + rollouts.episodes
+            if first < self.eval.seed + self.eval.episodes and self.eval.seed < last:
+                raise ValueError(
+                    f"distill.endpoint_rollouts seeds {first}..{last - 1} overlap the eval's "
+                    f"{self.eval.seed}..{self.eval.seed + self.eval.episodes - 1}: their states are training data"
+                )
+        return self
+
     _decoder_config: PluginConfig | None = PrivateAttr(None)
 
     @property
