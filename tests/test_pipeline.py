@@ -368,20 +368,43 @@ def test_run_records_the_teachers_rollouts_for_the_endpoint_term(
         "ran",
     ]
     # The rollouts' seeds are training seeds now: eval refuses the student on them.
-    assert main(["eval", "runs/metaworld-reach-tiny/student-rollouts", "--seed", "1200000", "--quiet"]) == 2
     capsys.readouterr()
+    assert main(["eval", "runs/metaworld-reach-tiny/student-rollouts", "--seed", "1200000", "--quiet"]) == 2
+    assert "eval seeds overlap the training episodes' seeds" in capsys.readouterr().err
+    # A lost rollouts file is recorded again (the stage is not up to date without it), and distill then reads it.
+    (rollouts / "plan-inputs.safetensors").unlink()
+    fourth = cli_json(capsys, "run", RECIPE, *more)
+    assert fourth["stages"]["record-rollouts"]["status"] == "resumed"
+    assert (rollouts / "plan-inputs.safetensors").exists()
+    # The worker count changes no output, so it re-runs nothing.
+    workers = cli_json(capsys, "run", RECIPE, *more, "--set", "distill.endpoint_rollouts.workers=2")
+    assert {s["status"] for s in workers["stages"].values()} == {"skipped"}
     # Refused by name: rollouts on the eval's seeds, without the endpoint term, or beside a recorded file.
     for extra, message in (
         (["distill.endpoint_rollouts.seed=1000001"], "overlap the eval's"),
         (["distill.endpoint_weight=0", "distill.endpoint_rollouts.episodes=2"], "need endpoint_weight > 0"),
         (["distill.endpoint_rollouts.episodes=2", "distill.endpoint_observations=x.safetensors"], "not both"),
+        (["distill.endpoint_rollouts.run_dir=runs/{name}/teacher"], "is teacher.run_dir's"),
     ):
         assert main(["run", RECIPE, *args, *[x for item in extra for x in ("--set", item)], "--quiet"]) == 2
         assert message in capsys.readouterr().err
     # `fodmp distill` alone reads the recorded file, and names what records it where there is none.
     elsewhere = ["--set", "distill.endpoint_rollouts.run_dir=runs/none"]
     assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x", "--quiet"]) == 2
-    assert "are not recorded yet: `fodmp run` records them" in capsys.readouterr().err
+    assert "are not recorded yet: `fodmp run RECIPE` records them" in capsys.readouterr().err
+
+
+def test_an_unset_endpoint_rollouts_changes_no_stage_key() -> None:
+    """The field arrived unset in every recipe: the keys are the ones stamped before it existed, so the next
+    `fodmp run` of any recipe retrains (and deletes) nothing (keys computed at 52eaa09, before the field)."""
+    assert stage_keys(load_recipe(RECIPE)) == {
+        "collect": "f7b28362fa76ed0d6432a0acdeb48c710f1b1a384272a67413378e10244d3563",
+        "train-teacher": "137f565c60cac989f7a73785a4bbbb7be6d819b37dea26de0a45540043f25830",
+        "distill": "15c381e97a28c1ae3b6e3077e1c974dbea19d805fccb61e6ab2f6e89b4a03450",
+    }
+    assert stage_keys(load_recipe(str(REPO / "recipes" / "pusht.yaml")))["distill"] == (
+        "b0babaf7d6a7af0a1ae5431f03f5ea8b2a140d32e55beee39d401b5565a9a698"
+    )
 
 
 def test_stage_errors_exit_2(

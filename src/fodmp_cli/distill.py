@@ -475,9 +475,8 @@ def _endpoint_pool(
     rollouts = recipe.distill.endpoint_rollouts
     if rollouts is not None and not path.exists():
         raise UserError(
-            f"{path}: the teacher's rollouts (distill.endpoint_rollouts) are not recorded yet: `fodmp run` records "
-            f"them, or `fodmp eval TEACHER --seed {rollouts.seed} --episodes {rollouts.episodes} "
-            f"--record-inputs {path}`"
+            f"{path}: the teacher's rollouts (distill.endpoint_rollouts) are not recorded yet: `fodmp run RECIPE` "
+            "records them as a stage before distill"
         )
     raw, meta = load_plan_inputs(path, int(model["obs_steps"]), int(model["obs_dim"]), int(model["dof"]))
     recorded, wanted = meta.get("env") or {}, teacher_meta["env"]

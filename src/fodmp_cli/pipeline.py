@@ -78,10 +78,24 @@ def earlier_stage_keys(recipe: Recipe) -> dict[str, set[str]]:
     return aliases
 
 
+def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
+    """The resolved recipe as the stage keys read it: a field added later that is unset (``distill.endpoint_rollouts:
+    None``) is left out, so adding it changed no stage's key, and the rollouts' worker count, which no output depends
+    on, is left out too."""
+    view = json.loads(json.dumps(resolved))
+    rollouts = view["distill"].get("endpoint_rollouts", None)
+    if rollouts is None:
+        view["distill"].pop("endpoint_rollouts", None)
+    else:
+        rollouts.pop("workers", None)
+    return view
+
+
 def _chained_keys(
     recipe: Recipe, sections_of: dict[str, list[str]], resolved: dict[str, Any], files: dict[str, str]
 ) -> dict[str, str]:
     keys, previous = {}, ""
+    resolved = _key_view(resolved)
     for stage, sections in sections_of.items():
         digest = recipe.section_digest(sections, resolved) + files[stage]
         previous = hashlib.sha256((previous + digest).encode()).hexdigest()
@@ -156,6 +170,43 @@ def run_stage(
     return result, "resumed" if resume else "ran"
 
 
+def record_rollouts_stage(
+    recipe: Recipe, teacher_dir: Path, teacher_key: str, quiet: bool
+) -> tuple[dict[str, Any], str]:
+    """The ``distill.endpoint_rollouts`` stage: the teacher's closed loop at the recipe's act and episode length, on
+    the rollouts' seeds, recording every plan's inputs for the endpoint term (``fodmp run``, ``methods.py``)."""
+    from fodmp_cli.evaluate import evaluate, recipe_act_steps
+
+    rollouts = recipe.distill.endpoint_rollouts
+    assert rollouts is not None
+    rollouts_dir = recipe.path(rollouts.run_dir)
+
+    def body(resume: bool) -> dict[str, Any]:
+        rollouts_dir.mkdir(parents=True, exist_ok=True)
+        rep = evaluate(
+            teacher_dir,
+            episodes=rollouts.episodes,
+            seed=rollouts.seed,
+            workers=rollouts.workers,
+            max_steps=recipe.eval.max_steps,
+            out=rollouts_dir / "eval.json",
+            quiet=quiet,
+            record_inputs=recipe.path(rollouts.plan_inputs()),
+            act_steps=recipe_act_steps(teacher_dir, recipe.horizon.act),
+        )
+        plans = rep["latency_ms"]["plans"]
+        return {"episodes": rep["episodes"], "success_rate": rep["success_rate"], "plans": plans}
+
+    digest = recipe.section_digest(
+        ["distill.endpoint_rollouts", "horizon.act", "eval.max_steps"], _key_view(recipe.resolved())
+    )
+    key = hashlib.sha256((teacher_key + digest).encode()).hexdigest()
+    stamp = read_stamp(rollouts_dir)
+    if stamp and stamp.get("complete") and not recipe.path(rollouts.plan_inputs()).exists():
+        _write_stamp(rollouts_dir, str(stamp.get("key")), complete=False)  # the file went missing: record again
+    return run_stage("record-rollouts", rollouts_dir, key, quiet, body)
+
+
 def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> dict[str, Any]:
     from fodmp_cli import registry
     from fodmp_cli.collect import collect
@@ -196,36 +247,10 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         aliases=aliases["train-teacher"],
     )
     record("train-teacher", result, how)
-    rollouts = recipe.distill.endpoint_rollouts
-    if rollouts is not None:
-        rollouts_dir = recipe.path(rollouts.run_dir)
-
-        def record_rollouts(resume: bool) -> dict[str, Any]:
-            rollouts_dir.mkdir(parents=True, exist_ok=True)
-            rep = evaluate(
-                teacher_dir,
-                episodes=rollouts.episodes,
-                seed=rollouts.seed,
-                workers=rollouts.workers,
-                max_steps=recipe.eval.max_steps,
-                out=rollouts_dir / "eval.json",
-                quiet=quiet,
-                record_inputs=rollouts_dir / "plan-inputs.safetensors",
-                act_steps=recipe_act_steps(teacher_dir, recipe.horizon.act),
-            )
-            return {
-                "episodes": rep["episodes"],
-                "success_rate": rep["success_rate"],
-                "plans": rep["latency_ms"]["plans"],
-            }
-
-        # The teacher's closed loop at the recipe's act and episode length, on the rollouts' seeds.
-        rollout_digest = recipe.section_digest(["distill.endpoint_rollouts", "horizon.act", "eval.max_steps"])
-        rollout_key = hashlib.sha256((keys["train-teacher"] + rollout_digest).encode()).hexdigest()
-        result, how = run_stage("record-rollouts", rollouts_dir, rollout_key, quiet, record_rollouts)
+    if recipe.distill.endpoint_rollouts is not None:
+        result, how = record_rollouts_stage(recipe, teacher_dir, keys["train-teacher"], quiet)
         record("record-rollouts", result, how)
-        # distill's key digests the recorded file, which exists only now
-        keys = stage_keys(recipe)
+        keys = stage_keys(recipe)  # distill's key digests the recorded file, which exists only now
     result, how = run_stage(
         "distill",
         student_dir,

@@ -334,6 +334,11 @@ class Recipe(Section):
     def _rollouts_apart_from_eval(self) -> Recipe:
         rollouts = self.distill.endpoint_rollouts
         if rollouts is not None:
+            others = {"teacher.run_dir": self.teacher.run_dir, "distill.run_dir": self.distill.run_dir}
+            others["data.path"] = self.data.path
+            for name, other in others.items():
+                if self.path(rollouts.run_dir) == self.path(other):
+                    raise ValueError(f"distill.endpoint_rollouts.run_dir is {name}'s ({other}): give it its own")
             first, last = rollouts.seed, rollouts.seed + rollouts.episodes
             if first < self.eval.seed + self.eval.episodes and self.eval.seed < last:
                 raise ValueError(
