@@ -258,8 +258,10 @@ def _key_before_act_left_it(recipe_path: str, overrides: list[str]) -> dict[str,
         "distill": ["distill"],
     }
     keys, previous = {}, ""
+    resolved = recipe.resolved()
+    del resolved["distill"]["endpoint_rollouts"]  # a later field (unset here), which those versions did not have
     for stage, names in sections.items():
-        digest = recipe.section_digest(names)
+        digest = recipe.section_digest(names, resolved)
         if stage == "distill" and recipe.distill.init_from:
             digest += (
                 "" + hashlib.sha256((Path(recipe.distill.init_from) / "policy.safetensors").read_bytes()).hexdigest()

@@ -1,8 +1,9 @@
-"""``fodmp run``: collect -> train-teacher -> distill -> eval, skipping stages whose outputs are current.
+"""``fodmp run``: collect -> train-teacher -> [record-rollouts] -> distill -> eval, skipping current stages.
 
 Each stage's cache key is a digest of the recipe sections it depends on, chained through the stages
 before it (a changed ``env`` re-runs everything; a changed ``distill`` re-runs only distill and its eval; a
-changed ``horizon.act`` only the evals, which execute it whatever act the policy was trained under).
+changed ``horizon.act`` only the evals, which execute it whatever act the policy was trained under, and the
+teacher's rollouts where ``distill.endpoint_rollouts`` records them, with the distill that reads them).
 A stamp ``fodmp-stage.json`` beside each stage's output records the key when the stage starts and marks it
 complete when it ends, so an interrupted stage with an unchanged key resumes instead of restarting, and a
 stage whose key changed starts over from scratch (its old outputs are derived data and are replaced).
