@@ -120,6 +120,12 @@ def _level_weights(net: ResidualMLP, c_noise: torch.Tensor) -> PlanningWeights:
         return net.noise_conditioning(c_noise[:1].float())
 
 
+def _end_linears(net: ResidualMLP) -> tuple[torch.Tensor, ...]:
+    """The input and head Linears, which the fused maps fold in: ``(in_weight, in_bias, head_weight, head_bias)``,
+    float64."""
+    return tuple(t.detach().double() for t in (net.inp.weight, net.inp.bias, net.head.weight, net.head.bias))
+
+
 def fusion_refusal(model: Any, kind: str, sampler: Mapping[str, Any]) -> str | None:
     """Why this policy's model cannot plan through a fused plan, or ``None`` where it can (``fuse`` may still find
     a piece that is not affine)."""
@@ -225,8 +231,7 @@ def fuse_one_step_student(
         net_in, out = _probe_affine(student, [_Input(math.prod(noise_shape)), probe.condition, _Input(num_params)])
     net = model.net
     assert isinstance(net, ResidualMLP) and probe.recorder.c_noise is not None
-    in_w, in_b = net.inp.weight.detach().double(), net.inp.bias.detach().double()
-    head_w, head_b = net.head.weight.detach().double(), net.head.bias.detach().double()
+    in_w, in_b, head_w, head_b = _end_linears(net)
     from_noise, from_condition, from_estimate = out.maps
     return FusedOneStepPlan(
         noise_shape=noise_shape,
@@ -300,8 +305,7 @@ def fuse_teacher(
     traj = steps * dof
     net = model.net
     assert isinstance(net, ResidualMLP)
-    in_w, in_b = net.inp.weight.detach().double(), net.inp.bias.detach().double()
-    head_w, head_b = net.head.weight.detach().double(), net.head.bias.detach().double()
+    in_w, in_b, head_w, head_b = _end_linears(net)
 
     def level_fn(sigma: float, final: bool) -> Callable[[list[torch.Tensor]], list[torch.Tensor]]:
         def fn(inputs: list[torch.Tensor]) -> list[torch.Tensor]:
