@@ -24,7 +24,8 @@ def free_port() -> int:
 
 
 def torchrun(run_dir: Path, digest_dir: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    # faulthandler: should a rank still die of a signal, its Python stack is in the failure's stderr
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
     if Path("/sys/class/net/lo").exists():
         env["GLOO_SOCKET_IFNAME"] = "lo"  # keep gloo's sockets on loopback whatever the hostname resolves to
     cmd = [

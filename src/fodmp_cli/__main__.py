@@ -1,5 +1,3 @@
-import sys
+from fodmp_cli.cli import console
 
-from fodmp_cli.cli import main
-
-sys.exit(main())
+console()

@@ -119,5 +119,12 @@ def main(argv: list[str] | None = None) -> int:
     return result if isinstance(result, int) else 0
 
 
+def console() -> None:
+    """The ``fodmp`` command: :func:`main`, then the process ends with its exit code (see ``process_exit``)."""
+    from fodmp_cli.process_exit import exit_process
+
+    exit_process(main())
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()
