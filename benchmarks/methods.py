@@ -22,7 +22,13 @@ from fodmp_cli.collect import collect
 from fodmp_cli.distill import distill
 from fodmp_cli.errors import UserError
 from fodmp_cli.evaluate import evaluate, recipe_act_steps
-from fodmp_cli.pipeline import earlier_stage_keys, record_rollouts_stage, run_stage, stage_keys
+from fodmp_cli.pipeline import (
+    earlier_stage_keys,
+    record_rollouts_stage,
+    run_stage,
+    stage_keys,
+    train_init_teacher_stage,
+)
 from fodmp_cli.policy import act_steps_for
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.teacher import train_teacher
@@ -54,10 +60,16 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
             f"teacher.run_dir=runs/{{name}}/{teacher_name}",
             f"distill.run_dir=runs/{{name}}/{student_name}",
         ]
-        recipe = load_recipe(dp_path if decoder == "chunk" and dp_path else path, overrides)
-        if recipe.distill.endpoint_rollouts is not None:  # each teacher's own rollouts, beside it
-            rollouts_dir = f"distill.endpoint_rollouts.run_dir=runs/{{name}}/{teacher_name}-rollouts"
-            recipe = load_recipe(dp_path if decoder == "chunk" and dp_path else path, [*overrides, rollouts_dir])
+        source = dp_path if decoder == "chunk" and dp_path else path
+        recipe = load_recipe(source, overrides)
+        # Each teacher's own rollouts and each student's own starting point (of its decoder), beside its teacher.
+        beside = []
+        if recipe.distill.endpoint_rollouts is not None:
+            beside.append(f"distill.endpoint_rollouts.run_dir=runs/{{name}}/{teacher_name}-rollouts")
+        if recipe.distill.init_teacher is not None:
+            beside.append(f"distill.init_teacher.run_dir=runs/{{name}}/{teacher_name}-init")
+        if beside:  # loaded again, not set above: setting a field the recipe leaves unset would switch it on
+            recipe = load_recipe(source, [*overrides, *beside])
         keys, aliases = stage_keys(recipe), earlier_stage_keys(recipe)
         teacher_dir, student_dir = recipe.path(recipe.teacher.run_dir), recipe.path(recipe.distill.run_dir)
         t0 = time.time()
@@ -69,9 +81,11 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
             lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=args.quiet),
             aliases=aliases["train-teacher"],
         )
+        if recipe.distill.init_teacher is not None:
+            train_init_teacher_stage(recipe, "auto", args.quiet)
         if recipe.distill.endpoint_rollouts is not None:
             record_rollouts_stage(recipe, teacher_dir, keys["train-teacher"], args.quiet)
-            keys = stage_keys(recipe)  # distill's key digests the recorded file
+        keys = stage_keys(recipe)  # distill's key digests the recorded file and the starting point, made only now
         t1 = time.time()
         run_stage(
             "distill",

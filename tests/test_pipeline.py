@@ -11,13 +11,13 @@ import pytest
 import torch
 
 from conftest import REPO
-from fodmp_cli.artifacts import read_policy_metadata
+from fodmp_cli.artifacts import file_sha256, read_policy_metadata
 from fodmp_cli.cli import main
 from fodmp_cli.data.plan_inputs import load_plan_inputs, save_plan_inputs
 from fodmp_cli.distill import _initialise_from, build_student, student_model_meta
 from fodmp_cli.pipeline import _stamp_path, earlier_stage_keys, read_stamp, run_stage, stage_keys
 from fodmp_cli.policy import Policy
-from fodmp_cli.recipe import load_recipe
+from fodmp_cli.recipe import RecipeError, load_recipe
 
 RECIPE = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
 EVAL_KEYS = {"method", "env", "episodes", "success_rate", "mean_score", "sampler_steps", "latency_ms", "seeds"}
@@ -259,7 +259,8 @@ def _key_before_act_left_it(recipe_path: str, overrides: list[str]) -> dict[str,
     }
     keys, previous = {}, ""
     resolved = recipe.resolved()
-    del resolved["distill"]["endpoint_rollouts"]  # a later field (unset here), which those versions did not have
+    for later in ("endpoint_rollouts", "init_teacher"):  # later fields (unset here), which those versions lacked
+        del resolved["distill"][later]
     for stage, names in sections.items():
         digest = recipe.section_digest(names, resolved)
         if stage == "distill" and recipe.distill.init_from:
@@ -394,6 +395,74 @@ def test_run_records_the_teachers_rollouts_for_the_endpoint_term(
     elsewhere = ["--set", "distill.endpoint_rollouts.run_dir=runs/none"]
     assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x", "--quiet"]) == 2
     assert "are not recorded yet: `fodmp run RECIPE` records them" in capsys.readouterr().err
+
+
+def test_run_trains_the_students_starting_point(
+    workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`distill.init_teacher`: a stage after the teacher trains a teacher of the student's own (smaller) network on
+    the same data, which initialises the student as `distill.init_from` would; cached like the other stages."""
+    monkeypatch.chdir(workdir)
+    sets = ["distill.run_dir=runs/{name}/student-small", "distill.steps=4", "distill.network.width=32"]
+    sets += ["distill.network.depth=1"]
+    args = [x for item in [*sets, "distill.init_teacher.steps=5"] for x in ("--set", item)]
+    first = cli_json(capsys, "run", RECIPE, *args)
+    assert list(first["stages"]) == ["collect", "train-teacher", "train-init-teacher", "distill"]
+    assert first["stages"]["train-init-teacher"]["status"] == "ran" and first["stages"]["distill"]["status"] == "ran"
+    init_policy = Path("runs/metaworld-reach-tiny/teacher-init/policy.safetensors")
+    init_meta = read_policy_metadata(init_policy)
+    teacher_meta = read_policy_metadata(Path("runs/metaworld-reach-tiny/teacher/policy.safetensors"))
+    assert init_meta["kind"] == "teacher" and first["stages"]["train-init-teacher"]["steps"] == 5
+    assert init_meta["model"]["network"] == {**teacher_meta["model"]["network"], "width": 32, "depth": 1}
+    student = read_policy_metadata(Path("runs/metaworld-reach-tiny/student-small/policy.safetensors"))
+    assert student["initialisation"] == "init_from" and student["model"]["network"]["width"] == 32
+    assert student["init_from"] == {"path": str(init_policy), "sha256": file_sha256(init_policy)}
+    moved = Policy.from_file(Path("runs/metaworld-reach-tiny/student-small/policy.safetensors")).model.net.inp.weight
+    start = Policy.from_file(init_policy).model.net.inp.weight
+    assert (moved - start).abs().max() < 0.01  # four small optimizer steps from the starting point
+    # Up to date: distill's key digests the starting point, which the first run made only after computing keys.
+    second = cli_json(capsys, "run", RECIPE, *args)
+    assert {s["status"] for s in second["stages"].values()} == {"skipped"}
+    # Another starting point re-trains it and re-distils; the distilled teacher stays as it was.
+    more = [x for item in [*sets, "distill.init_teacher.steps=6"] for x in ("--set", item)]
+    third = cli_json(capsys, "run", RECIPE, *more)
+    assert [third["stages"][s]["status"] for s in ("train-teacher", "train-init-teacher", "distill")] == [
+        "skipped",
+        "ran",
+        "ran",
+    ]
+    # Refused by name: beside init_from, without a network of the student's own, or in another stage's directory.
+    for extra, message in (
+        (["distill.init_from=runs/metaworld-reach-tiny/teacher"], "not both"),
+        (["distill.network=null"], "set distill.network"),
+        (["distill.init_teacher.run_dir=runs/{name}/teacher"], "is teacher.run_dir's"),
+        (["distill.init_teacher.run_dir=runs/{name}/student-small"], "is distill.run_dir's"),
+    ):
+        assert main(["run", RECIPE, *args, *[x for item in extra for x in ("--set", item)], "--quiet"]) == 2
+        assert message in capsys.readouterr().err
+    # `fodmp distill` alone reads the trained starting point, and names what trains it where there is none.
+    elsewhere = ["--set", "distill.init_teacher.run_dir=runs/none"]
+    assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x", "--quiet"]) == 2
+    assert "is not trained yet: `fodmp run RECIPE` trains it" in capsys.readouterr().err
+    assert not Path("runs/x").exists()
+
+
+def test_the_init_teacher_section_is_the_teachers_with_the_students_shape() -> None:
+    recipe = load_recipe(RECIPE, ["distill.network.width=48", "teacher.network.dropout=0.1"])
+    with pytest.raises(RecipeError, match=r"set distill\.network"):
+        load_recipe(RECIPE, ["distill.init_teacher.steps=7"])
+    init = load_recipe(
+        RECIPE, ["distill.network.width=48", "teacher.network.dropout=0.1", "distill.init_teacher.steps=7"]
+    )
+    teacher = init.init_teacher_recipe().teacher
+    assert teacher.network == recipe.distill.network.model_copy(update={"dropout": 0.1})  # the teacher's dropout
+    assert teacher.steps == 7 and teacher.run_dir == "runs/{name}/teacher-init"
+    assert teacher.model_dump(exclude={"network", "steps", "run_dir"}) == recipe.teacher.model_dump(
+        exclude={"network", "steps", "run_dir"}
+    )
+    own = load_recipe(RECIPE, ["distill.network.width=48", "distill.init_teacher.dropout=0.2"])
+    assert own.init_teacher_recipe().teacher.network.dropout == 0.2
+    assert own.init_teacher_recipe().env_config == own.env_config  # resolved plugin configs come along
 
 
 def test_an_unset_endpoint_rollouts_changes_no_stage_key() -> None:

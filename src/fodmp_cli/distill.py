@@ -510,7 +510,11 @@ def _weight_shape(network: dict[str, Any] | None) -> dict[str, Any] | None:
 
 
 def _initialise_from(
-    student: ConsistencyStudent, target: Path, model_meta: dict[str, Any], normalizer: Normalizer
+    student: ConsistencyStudent,
+    target: Path,
+    model_meta: dict[str, Any],
+    normalizer: Normalizer,
+    field: str = "distill.init_from",
 ) -> dict[str, Any]:
     """Load ``distill.init_from``'s parameter network into the student's, after checking that its weights mean the
     same thing: a teacher of the student's network, decoder, horizon and normalized space. Returns what the
@@ -521,29 +525,29 @@ def _initialise_from(
     try:
         path = resolve_policy_path(target)
     except UserError as exc:
-        raise UserError(f"distill.init_from: {exc}") from None
+        raise UserError(f"{field}: {exc}") from None
     meta = read_policy_metadata(path)
     if meta["kind"] != "teacher":
-        raise UserError(f"distill.init_from: {path} is a {meta['kind']} policy; it must be a teacher")
+        raise UserError(f"{field}: {path} is a {meta['kind']} policy; it must be a teacher")
     model = meta["model"]
     differing = [k for k in _INIT_SHAPE_FIELDS if model.get(k) != model_meta.get(k)]
     if _weight_shape(model.get("network")) != _weight_shape(model_meta["network"]):
         differing.append("network")
     if differing:
         shown = "; ".join(f"{k}: {model.get(k)} vs the student's {model_meta.get(k)}" for k in differing[:3])
-        raise UserError(f"distill.init_from: {path} was trained for another model ({shown})")
+        raise UserError(f"{field}: {path} was trained for another model ({shown})")
     tensors = load_policy_tensors(path)
     prefix = "model.net."
     try:
         theirs = Normalizer.from_state_tensors(tensors, ["obs", "traj"]).state_tensors()
         if any(not torch.equal(v, theirs[k]) for k, v in normalizer.state_tensors().items()):
             raise UserError(
-                f"distill.init_from: {path} was trained with other normalization statistics than the distilled "
+                f"{field}: {path} was trained with other normalization statistics than the distilled "
                 "teacher (another dataset?): its weights would read other numbers"
             )
         student.net.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
     except (ValueError, RuntimeError) as exc:  # a readable file whose tensors do not match its own metadata
-        raise UserError(f"distill.init_from: {path}: its tensors do not fit its model: {exc}") from None
+        raise UserError(f"{field}: {path}: its tensors do not fit its model: {exc}") from None
     return {"path": str(path), "sha256": file_sha256(path)}
 
 
@@ -597,8 +601,14 @@ def distill(
     student = build_student(model_meta)
     init_info = None
     student_shape = _weight_shape(model_meta["network"]) or {}
-    if cfg.init_from:
-        init_info = _initialise_from(student, recipe.path(cfg.init_from), model_meta, normalizer)
+    if cfg.init_teacher is not None and not recipe.path(cfg.init_teacher.run_dir).exists():
+        raise UserError(
+            f"{recipe.path(cfg.init_teacher.run_dir)}: the student's starting point (distill.init_teacher) is not "
+            "trained yet: `fodmp run RECIPE` trains it as a stage before distill"
+        )
+    if cfg.init_path:
+        field = "distill.init_teacher" if cfg.init_teacher is not None else "distill.init_from"
+        init_info = _initialise_from(student, recipe.path(cfg.init_path), model_meta, normalizer, field)
         initialisation = "init_from"
     elif student_shape == _weight_shape(teacher_meta["model"]["network"]):
         student.net.load_state_dict(teacher.net.state_dict())
@@ -609,7 +619,7 @@ def distill(
             shown = ", ".join(f"{k} {v}" for k, v in student_shape.items())
             print(
                 f"distill: the student's network ({shown}) differs from the teacher's in shape, so it starts from a "
-                "fresh initialisation; distill.init_from gives it a head start",
+                "fresh initialisation; distill.init_teacher (or init_from) gives it a head start",
                 file=sys.stderr,
             )
     if student.teacher_net is not None:

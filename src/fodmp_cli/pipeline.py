@@ -1,9 +1,11 @@
-"""``fodmp run``: collect -> train-teacher -> [record-rollouts] -> distill -> eval, skipping current stages.
+"""``fodmp run``: collect -> train-teacher -> [train-init-teacher] -> [record-rollouts] -> distill -> eval, skipping
+current stages.
 
 Each stage's cache key is a digest of the recipe sections it depends on, chained through the stages
 before it (a changed ``env`` re-runs everything; a changed ``distill`` re-runs only distill and its eval; a
 changed ``horizon.act`` only the evals, which execute it whatever act the policy was trained under, and the
-teacher's rollouts where ``distill.endpoint_rollouts`` records them, with the distill that reads them).
+teacher's rollouts where ``distill.endpoint_rollouts`` records them, with the distill that reads them). Where
+``distill.init_teacher`` asks for it, the student's starting point is trained as a teacher of its own stage.
 A stamp ``fodmp-stage.json`` beside each stage's output records the key when the stage starts and marks it
 complete when it ends, so an interrupted stage with an unchanged key resumes instead of restarting, and a
 stage whose key changed starts over from scratch (its old outputs are derived data and are replaced).
@@ -52,7 +54,7 @@ def _input_files_digest(recipe: Recipe, stage: str) -> str:
     if stage != "distill":
         return ""
     digests = []
-    for name in (recipe.distill.endpoint_observations_file, recipe.distill.init_from):
+    for name in (recipe.distill.endpoint_observations_file, recipe.distill.init_path):
         try:  # a file, or a run directory's policy file, as distill reads it
             digests.append(file_sha256(resolve_policy_path(recipe.path(name))) if name else "")
         except UserError:
@@ -81,9 +83,11 @@ def earlier_stage_keys(recipe: Recipe) -> dict[str, set[str]]:
 
 def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
     """The resolved recipe as the stage keys read it: a field added later that is unset (``distill.endpoint_rollouts:
-    None``) is left out, so adding it changed no stage's key, and the rollouts' worker count, which no output depends
-    on, is left out too."""
+    None``, ``distill.init_teacher: None``) is left out, so adding it changed no stage's key, and the rollouts' worker
+    count, which no output depends on, is left out too."""
     view = json.loads(json.dumps(resolved))
+    if view["distill"].get("init_teacher", None) is None:
+        view["distill"].pop("init_teacher", None)
     rollouts = view["distill"].get("endpoint_rollouts", None)
     if rollouts is None:
         view["distill"].pop("endpoint_rollouts", None)
@@ -208,6 +212,22 @@ def record_rollouts_stage(
     return run_stage("record-rollouts", rollouts_dir, key, quiet, body)
 
 
+def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[dict[str, Any], str]:
+    """The ``distill.init_teacher`` stage: the student's starting point, trained as the recipe's teacher would be
+    with :meth:`Recipe.init_teacher_recipe`'s section, keyed as that recipe's train-teacher (``fodmp run``,
+    ``methods.py``)."""
+    from fodmp_cli.teacher import train_teacher
+
+    init_recipe = recipe.init_teacher_recipe()
+    return run_stage(
+        "train-init-teacher",
+        init_recipe.path(init_recipe.teacher.run_dir),
+        stage_keys(init_recipe)["train-teacher"],
+        quiet,
+        lambda resume: train_teacher(init_recipe, resume=resume, device=device, quiet=quiet),
+    )
+
+
 def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> dict[str, Any]:
     from fodmp_cli import registry
     from fodmp_cli.collect import collect
@@ -248,6 +268,10 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         aliases=aliases["train-teacher"],
     )
     record("train-teacher", result, how)
+    if recipe.distill.init_teacher is not None:
+        result, how = train_init_teacher_stage(recipe, device, quiet)
+        record("train-init-teacher", result, how)
+        keys = stage_keys(recipe)  # distill's key digests the starting point's policy, which exists only now
     if recipe.distill.endpoint_rollouts is not None:
         result, how = record_rollouts_stage(recipe, teacher_dir, keys["train-teacher"], quiet)
         record("record-rollouts", result, how)

@@ -155,6 +155,21 @@ class RolloutsSection(Section):
         return f"{self.run_dir}/plan-inputs.safetensors"
 
 
+class InitTeacherSection(Section):
+    """The student's starting point, trained by ``fodmp run``: a teacher of ``distill.network``'s shape on the
+    recipe's data, with the recipe's teacher section otherwise (``distill.init_from``, made inside the pipeline)."""
+
+    run_dir: str = "runs/{name}/teacher-init"
+    steps: int | None = Field(None, ge=1, description="its optimizer steps; teacher.steps when unset")
+    dropout: float | None = Field(
+        None,
+        ge=0.0,
+        lt=1.0,
+        description="its network's dropout (a training choice, not part of the student's shape); "
+        "teacher.network.dropout when unset",
+    )
+
+
 class DistillSection(Section):
     run_dir: str = "runs/{name}/student"
     variant: Literal["trajectory", "paper"] = Field(
@@ -251,6 +266,13 @@ class DistillSection(Section):
         "initialisation where `network` has another shape than the teacher's",
     )
 
+    init_teacher: InitTeacherSection | None = Field(
+        None,
+        description="`fodmp run` trains the student's starting point as a stage before distill: a teacher of "
+        "`network`'s shape (so `network` must be set) on the same data, which then initialises the student as "
+        "init_from would; one command instead of a hand-trained init_from. None (default): no such stage",
+    )
+
     @model_validator(mode="after")
     def _grid(self) -> DistillSection:
         if self.sigma_min >= self.sigma_max:
@@ -268,6 +290,10 @@ class DistillSection(Section):
             raise ValueError(
                 "give endpoint_observations (a recorded file) or endpoint_rollouts (recorded by fodmp run), not both"
             )
+        if self.init_teacher is not None and self.init_from:
+            raise ValueError("give init_from (a trained teacher) or init_teacher (trained by fodmp run), not both")
+        if self.init_teacher is not None and self.network is None:
+            raise ValueError("init_teacher trains a teacher of the student's own network: set distill.network")
         if (self.endpoint_obs_noise > 0 or self.endpoint_observations_file) and self.endpoint_weight <= 0:
             raise ValueError("endpoint_obs_noise, endpoint_observations and endpoint_rollouts need endpoint_weight > 0")
         if self.endpoint_weight > 0 and self.variant == "paper" and self.top_input != "noise_projection":
@@ -284,6 +310,12 @@ class DistillSection(Section):
         if self.endpoint_rollouts is not None:
             return self.endpoint_rollouts.plan_inputs()
         return self.endpoint_observations
+
+    @property
+    def init_path(self) -> str | None:
+        """The teacher run whose parameter network initialises the student: ``init_from``, or the run the
+        ``init_teacher`` stage trains; None where the student starts from the distilled teacher (or afresh)."""
+        return self.init_teacher.run_dir if self.init_teacher is not None else self.init_from
 
     @property
     def top_input(self) -> str:
@@ -331,14 +363,25 @@ class Recipe(Section):
     _env_config: PluginConfig | None = PrivateAttr(None)
 
     @model_validator(mode="after")
+    def _outputs_apart(self) -> Recipe:
+        """Each stage writes a path of its own (a stage replaces its output when its inputs change)."""
+        outputs = {"data.path": self.data.path, "teacher.run_dir": self.teacher.run_dir}
+        outputs["distill.run_dir"] = self.distill.run_dir
+        if self.distill.init_teacher is not None:
+            outputs["distill.init_teacher.run_dir"] = self.distill.init_teacher.run_dir
+        if self.distill.endpoint_rollouts is not None:
+            outputs["distill.endpoint_rollouts.run_dir"] = self.distill.endpoint_rollouts.run_dir
+        owners: dict[Path, str] = {}
+        for name, template in outputs.items():
+            owner = owners.setdefault(self.path(template), name)
+            if owner != name and name in ("distill.init_teacher.run_dir", "distill.endpoint_rollouts.run_dir"):
+                raise ValueError(f"{name} is {owner}'s ({template}): give it its own")
+        return self
+
+    @model_validator(mode="after")
     def _rollouts_apart_from_eval(self) -> Recipe:
         rollouts = self.distill.endpoint_rollouts
         if rollouts is not None:
-            others = {"teacher.run_dir": self.teacher.run_dir, "distill.run_dir": self.distill.run_dir}
-            others["data.path"] = self.data.path
-            for name, other in others.items():
-                if self.path(rollouts.run_dir) == self.path(other):
-                    raise ValueError(f"distill.endpoint_rollouts.run_dir is {name}'s ({other}): give it its own")
             first, last = rollouts.seed, rollouts.seed + rollouts.episodes
             if first < self.eval.seed + self.eval.episodes and self.eval.seed < last:
                 raise ValueError(
@@ -348,6 +391,21 @@ class Recipe(Section):
         return self
 
     _decoder_config: PluginConfig | None = PrivateAttr(None)
+
+    def init_teacher_recipe(self) -> Recipe:
+        """This recipe with its teacher section made ``distill.init_teacher``'s: ``distill.network``'s shape, the
+        init teacher's run directory, steps and dropout, the recipe's teacher settings otherwise."""
+        init, network = self.distill.init_teacher, self.distill.network
+        assert init is not None and network is not None, "the recipe has no distill.init_teacher"
+        dropout = self.teacher.network.dropout if init.dropout is None else init.dropout
+        teacher = self.teacher.model_copy(
+            update={
+                "run_dir": init.run_dir,
+                "steps": self.teacher.steps if init.steps is None else init.steps,
+                "network": network.model_copy(update={"dropout": dropout}),
+            }
+        )
+        return self.model_copy(update={"teacher": teacher})  # the resolved plugin configs come along
 
     @property
     def env_config(self) -> PluginConfig:
