@@ -375,7 +375,7 @@ class Recipe(Section):
         for name, template in outputs.items():
             owner = owners.setdefault(self.path(template), name)
             if owner != name and name in ("distill.init_teacher.run_dir", "distill.endpoint_rollouts.run_dir"):
-                raise ValueError(f"{name} is {owner}'s ({template}): give it its own")
+                raise ValueError(f"{name} is {owner}'s ({outputs[owner]}): give it its own")
         return self
 
     @model_validator(mode="after")
