@@ -81,12 +81,12 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
             lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=args.quiet),
             aliases=aliases["train-teacher"],
         )
+        t1 = time.time()  # the student's own stages from here: its starting point, the rollouts, distill
         if recipe.distill.init_teacher is not None:
             train_init_teacher_stage(recipe, "auto", args.quiet)
         if recipe.distill.endpoint_rollouts is not None:
             record_rollouts_stage(recipe, teacher_dir, keys["train-teacher"], args.quiet)
         keys = stage_keys(recipe)  # distill's key digests the recorded file and the starting point, made only now
-        t1 = time.time()
         run_stage(
             "distill",
             student_dir,

@@ -415,7 +415,10 @@ def test_run_trains_the_students_starting_point(
     assert init_meta["kind"] == "teacher" and first["stages"]["train-init-teacher"]["steps"] == 5
     assert init_meta["model"]["network"] == {**teacher_meta["model"]["network"], "width": 32, "depth": 1}
     student = read_policy_metadata(Path("runs/metaworld-reach-tiny/student-small/policy.safetensors"))
-    assert student["initialisation"] == "init_from" and student["model"]["network"]["width"] == 32
+    assert student["initialisation"] == "init_teacher" and student["model"]["network"]["width"] == 32
+    manifest = json.loads((init_policy.parent / "manifest.json").read_text())
+    assert manifest["stage"] == "train-init-teacher" and manifest["recipe"]["teacher"]["network"]["width"] == 32
+    assert manifest["recipe"]["distill"]["init_teacher"] is None  # the recipe that trained it, valid as it stands
     assert student["init_from"] == {"path": str(init_policy), "sha256": file_sha256(init_policy)}
     moved = Policy.from_file(Path("runs/metaworld-reach-tiny/student-small/policy.safetensors")).model.net.inp.weight
     start = Policy.from_file(init_policy).model.net.inp.weight
@@ -431,12 +434,20 @@ def test_run_trains_the_students_starting_point(
         "ran",
         "ran",
     ]
+    # A lost starting point is written again from its checkpoints, and the student is left as it is.
+    student_file = Path("runs/metaworld-reach-tiny/student-small/policy.safetensors")
+    before = file_sha256(student_file)
+    init_policy.unlink()
+    fourth = cli_json(capsys, "run", RECIPE, *more)
+    assert fourth["stages"]["train-init-teacher"]["status"] == "resumed" and init_policy.exists()
+    assert fourth["stages"]["distill"]["status"] == "skipped" and file_sha256(student_file) == before
     # Refused by name: beside init_from, without a network of the student's own, or in another stage's directory.
     for extra, message in (
         (["distill.init_from=runs/metaworld-reach-tiny/teacher"], "not both"),
         (["distill.network=null"], "set distill.network"),
         (["distill.init_teacher.run_dir=runs/{name}/teacher"], "is teacher.run_dir's"),
         (["distill.init_teacher.run_dir=runs/{name}/student-small"], "is distill.run_dir's"),
+        (["distill.init_teacher.run_dir=runs/{name}/student-small/init"], "lie one inside the other"),
     ):
         assert main(["run", RECIPE, *args, *[x for item in extra for x in ("--set", item)], "--quiet"]) == 2
         assert message in capsys.readouterr().err

@@ -609,7 +609,7 @@ def distill(
     if cfg.init_path:
         field = "distill.init_teacher" if cfg.init_teacher is not None else "distill.init_from"
         init_info = _initialise_from(student, recipe.path(cfg.init_path), model_meta, normalizer, field)
-        initialisation = "init_from"
+        initialisation = "init_teacher" if cfg.init_teacher is not None else "init_from"
     elif student_shape == _weight_shape(teacher_meta["model"]["network"]):
         student.net.load_state_dict(teacher.net.state_dict())
         initialisation = "teacher"

@@ -219,12 +219,20 @@ def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[
     from fodmp_cli.teacher import train_teacher
 
     init_recipe = recipe.init_teacher_recipe()
+    run_dir = init_recipe.path(init_recipe.teacher.run_dir)
+    key = _chained_keys(init_recipe, STAGE_SECTIONS, init_recipe.resolved(), dict.fromkeys(STAGE_SECTIONS, ""))
+    stamp = read_stamp(run_dir)
+    if stamp and stamp.get("complete") and not (run_dir / "policy.safetensors").exists():
+        # the policy went missing: resume, which rewrites it from the last checkpoint (distill reads that file)
+        _write_stamp(run_dir, str(stamp.get("key")), complete=False)
     return run_stage(
         "train-init-teacher",
-        init_recipe.path(init_recipe.teacher.run_dir),
-        stage_keys(init_recipe)["train-teacher"],
+        run_dir,
+        key["train-teacher"],
         quiet,
-        lambda resume: train_teacher(init_recipe, resume=resume, device=device, quiet=quiet),
+        lambda resume: train_teacher(
+            init_recipe, resume=resume, device=device, quiet=quiet, stage="train-init-teacher"
+        ),
     )
 
 

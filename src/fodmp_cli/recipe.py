@@ -371,11 +371,20 @@ class Recipe(Section):
             outputs["distill.init_teacher.run_dir"] = self.distill.init_teacher.run_dir
         if self.distill.endpoint_rollouts is not None:
             outputs["distill.endpoint_rollouts.run_dir"] = self.distill.endpoint_rollouts.run_dir
-        owners: dict[Path, str] = {}
-        for name, template in outputs.items():
-            owner = owners.setdefault(self.path(template), name)
-            if owner != name and name in ("distill.init_teacher.run_dir", "distill.endpoint_rollouts.run_dir"):
-                raise ValueError(f"{name} is {owner}'s ({outputs[owner]}): give it its own")
+        later = ("distill.init_teacher.run_dir", "distill.endpoint_rollouts.run_dir")
+        for name in later:
+            if name not in outputs:
+                continue
+            mine = self.path(outputs[name])
+            for owner, template in outputs.items():
+                theirs = self.path(template)
+                if owner == name:
+                    continue
+                if mine == theirs:
+                    raise ValueError(f"{name} is {owner}'s ({template}): give it its own")
+                if mine.is_relative_to(theirs) or theirs.is_relative_to(mine):
+                    # replacing one (its inputs changed) would delete the other
+                    raise ValueError(f"{name} ({outputs[name]}) and {owner} ({template}) lie one inside the other")
         return self
 
     @model_validator(mode="after")
@@ -397,15 +406,20 @@ class Recipe(Section):
         init teacher's run directory, steps and dropout, the recipe's teacher settings otherwise."""
         init, network = self.distill.init_teacher, self.distill.network
         assert init is not None and network is not None, "the recipe has no distill.init_teacher"
-        dropout = self.teacher.network.dropout if init.dropout is None else init.dropout
-        teacher = self.teacher.model_copy(
-            update={
-                "run_dir": init.run_dir,
-                "steps": self.teacher.steps if init.steps is None else init.steps,
-                "network": network.model_copy(update={"dropout": dropout}),
-            }
+        data = self.model_dump(mode="json")
+        data["teacher"].update(
+            run_dir=init.run_dir,
+            steps=self.teacher.steps if init.steps is None else init.steps,
+            network={**network.model_dump(mode="json"), "dropout": self.teacher.network.dropout}
+            if init.dropout is None
+            else {**network.model_dump(mode="json"), "dropout": init.dropout},
         )
-        return self.model_copy(update={"teacher": teacher})  # the resolved plugin configs come along
+        # The recipe that trains it, validated as any recipe: its teacher is the starting point, and it has no
+        # starting point of its own (its run_dir is this one's teacher.run_dir now).
+        data["distill"]["init_teacher"] = None
+        recipe = Recipe.model_validate(data)
+        recipe._env_config, recipe._decoder_config = self._env_config, self._decoder_config
+        return recipe
 
     @property
     def env_config(self) -> PluginConfig:

@@ -217,7 +217,10 @@ def train_teacher(
     resume: bool = False,
     device: str = "auto",
     quiet: bool = False,
+    stage: str = "train-teacher",
 ) -> dict[str, Any]:
+    """Train ``recipe.teacher``; ``stage`` names it in the manifest (``train-init-teacher`` for a student's
+    starting point, :meth:`Recipe.init_teacher_recipe`)."""
     from fodmp_cli.train import train
 
     cfg = recipe.teacher
@@ -283,7 +286,7 @@ def train_teacher(
         run_dir / "manifest.json",
         manifest(
             recipe.resolved(),
-            stage="train-teacher",
+            stage=stage,
             dataset=str(store),
             dataset_sha256=data.dataset_sha256,
             summary=summary,

@@ -36,6 +36,7 @@ from torch.nn.parallel import DistributedDataParallel
 from fodmp_cli.artifacts import atomic_save_safetensors, atomic_write_bytes
 from fodmp_cli.checkpoint import Checkpoint, CheckpointStore, cpu_tensors, read_weights
 from fodmp_cli.errors import StageError
+from fodmp_cli.process_exit import mark_process_group_used
 from fodmp_cli.progress import ProgressBar
 
 #: name of the evaluation/export EMA in checkpoints and in the ``emas`` a task's loss receives
@@ -585,6 +586,7 @@ def train(
     if ranks.create_group:
         dist.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
         created_group = True
+        mark_process_group_used()
     lock: IO[str] | None = None
     try:
         # Rank 0 alone looks at the run directory (the other ranks may not even see it) and tells the rest.
