@@ -203,10 +203,11 @@ def test_every_shipped_recipe_validates(path: Path) -> None:
 @pytest.mark.parametrize("path", sorted((REPO / "recipes").glob("*.yaml")), ids=lambda p: p.name)
 def test_every_shipped_student_starts_from_weights_of_its_shape(path: Path) -> None:
     """A student network of another shape than its teacher's would start from scratch (README, Distillation):
-    a shipped recipe that names one names a teacher of its shape to initialise it (init_from) too."""
+    a shipped recipe that names one names a teacher of its shape to initialise it (init_from) too, or has `fodmp
+    run` train one (init_teacher, which takes the student's shape by construction)."""
     recipe = load_recipe(path)
     student = recipe.distill.network
-    if student is None or recipe.distill.init_from is not None:
+    if student is None or recipe.distill.init_path is not None:
         return
     # The rule distill itself applies to decide whether the teacher's weights fit the student.
     assert _weight_shape(student.model_dump()) == _weight_shape(recipe.teacher.network.model_dump())
