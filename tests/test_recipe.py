@@ -104,6 +104,10 @@ class TestBadRecipes:
         msg = problems_of(write(tmp_path, BASE + "teacher:\n  stpes: 3\n"))
         assert "teacher.stpes: unknown key; did you mean 'steps'?" in msg
 
+    def test_unknown_key_in_an_optional_section_suggests(self, tmp_path: Path) -> None:
+        msg = problems_of(write(tmp_path, BASE + "distill:\n  init_teacher:\n    stpes: 3\n"))
+        assert "distill.init_teacher.stpes: unknown key; did you mean 'steps'?" in msg
+
     def test_unknown_key_without_close_match_lists_valid_keys(self, tmp_path: Path) -> None:
         msg = problems_of(write(tmp_path, BASE + "horizon:\n  zzz: 3\n"))
         assert "horizon.zzz: unknown key (valid keys: obs, pred, act)" in msg

@@ -14,6 +14,7 @@ import copy
 import difflib
 import hashlib
 import json
+import typing
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -554,10 +555,18 @@ def _fields_at(model: type[BaseModel], loc: Sequence[str | int]) -> list[str]:
         field_info = current.model_fields.get(str(part))
         if field_info is None:
             return []
-        current = field_info.annotation
+        current = _section_type(field_info.annotation)
     if isinstance(current, type) and issubclass(current, BaseModel):
         return list(current.model_fields)
     return []
+
+
+def _section_type(annotation: Any) -> Any:
+    """A field's section model, also where the section is optional (``InitTeacherSection | None``)."""
+    for arg in typing.get_args(annotation):
+        if isinstance(arg, type) and issubclass(arg, BaseModel):
+            return arg
+    return annotation
 
 
 def format_validation_error(exc: ValidationError, model: type[BaseModel], prefix: Sequence[str] = ()) -> list[str]:
