@@ -31,6 +31,11 @@ def cli_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
     return json.loads(out)
 
 
+def set_args(*overrides: str) -> list[str]:
+    """``--set A --set B ...`` for the CLI."""
+    return [arg for item in overrides for arg in ("--set", item)]
+
+
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("tiny")
@@ -178,7 +183,7 @@ def test_a_student_with_a_network_of_its_own(
     # A network that differs from the teacher's only in dropout starts from the teacher's weights all the same.
     teacher_net = teacher_meta["model"]["network"]
     shape = [f"distill.network.{k}={v}" for k, v in teacher_net.items() if k != "dropout"]
-    no_dropout = [x for arg in [*shape, "distill.network.dropout=0.25"] for x in ("--set", arg)]
+    no_dropout = set_args(*shape, "distill.network.dropout=0.25")
     cli_json(capsys, "distill", RECIPE, *args, "--out", "stages/student-dropout", *no_dropout)
     meta = read_policy_metadata(Path("stages/student-dropout/policy.safetensors"))
     assert meta["initialisation"] == "teacher" and meta["model"]["network"]["dropout"] == 0.25
@@ -350,7 +355,7 @@ def test_run_records_the_teachers_rollouts_for_the_endpoint_term(
     plan inputs, which the endpoint term draws its states from; the stage and distill are cached like the others."""
     monkeypatch.chdir(workdir)
     sets = ["distill.run_dir=runs/{name}/student-rollouts", "distill.steps=4", "distill.endpoint_weight=1.0"]
-    args = [x for item in [*sets, "distill.endpoint_rollouts.episodes=2"] for x in ("--set", item)]
+    args = set_args(*sets, "distill.endpoint_rollouts.episodes=2")
     first = cli_json(capsys, "run", RECIPE, *args)
     assert list(first["stages"]) == ["collect", "train-teacher", "record-rollouts", "distill"]
     assert first["stages"]["record-rollouts"]["status"] == "ran" and first["stages"]["distill"]["status"] == "ran"
@@ -363,7 +368,7 @@ def test_run_records_the_teachers_rollouts_for_the_endpoint_term(
     second = cli_json(capsys, "run", RECIPE, *args)
     assert {s["status"] for s in second["stages"].values()} == {"skipped"}
     # Other rollouts re-record them and re-distil.
-    more = [x for item in [*sets, "distill.endpoint_rollouts.episodes=3"] for x in ("--set", item)]
+    more = set_args(*sets, "distill.endpoint_rollouts.episodes=3")
     third = cli_json(capsys, "run", RECIPE, *more)
     assert [third["stages"][s]["status"] for s in ("train-teacher", "record-rollouts", "distill")] == [
         "skipped",
@@ -389,7 +394,7 @@ def test_run_records_the_teachers_rollouts_for_the_endpoint_term(
         (["distill.endpoint_rollouts.episodes=2", "distill.endpoint_observations=x.safetensors"], "not both"),
         (["distill.endpoint_rollouts.run_dir=runs/{name}/teacher"], "is teacher.run_dir's"),
     ):
-        assert main(["run", RECIPE, *args, *[x for item in extra for x in ("--set", item)], "--quiet"]) == 2
+        assert main(["run", RECIPE, *args, *set_args(*extra), "--quiet"]) == 2
         assert message in capsys.readouterr().err
     # `fodmp distill` alone reads the recorded file, and names what records it where there is none.
     elsewhere = ["--set", "distill.endpoint_rollouts.run_dir=runs/none"]
@@ -405,7 +410,7 @@ def test_run_trains_the_students_starting_point(
     monkeypatch.chdir(workdir)
     sets = ["distill.run_dir=runs/{name}/student-small", "distill.steps=4", "distill.network.width=32"]
     sets += ["distill.network.depth=1"]
-    args = [x for item in [*sets, "distill.init_teacher.steps=5"] for x in ("--set", item)]
+    args = set_args(*sets, "distill.init_teacher.steps=5")
     first = cli_json(capsys, "run", RECIPE, *args)
     assert list(first["stages"]) == ["collect", "train-teacher", "train-init-teacher", "distill"]
     assert first["stages"]["train-init-teacher"]["status"] == "ran" and first["stages"]["distill"]["status"] == "ran"
@@ -427,7 +432,7 @@ def test_run_trains_the_students_starting_point(
     second = cli_json(capsys, "run", RECIPE, *args)
     assert {s["status"] for s in second["stages"].values()} == {"skipped"}
     # Another starting point re-trains it and re-distils; the distilled teacher stays as it was.
-    more = [x for item in [*sets, "distill.init_teacher.steps=6"] for x in ("--set", item)]
+    more = set_args(*sets, "distill.init_teacher.steps=6")
     third = cli_json(capsys, "run", RECIPE, *more)
     assert [third["stages"][s]["status"] for s in ("train-teacher", "train-init-teacher", "distill")] == [
         "skipped",
@@ -449,7 +454,7 @@ def test_run_trains_the_students_starting_point(
         (["distill.init_teacher.run_dir=runs/{name}/student-small"], "is distill.run_dir's"),
         (["distill.init_teacher.run_dir=runs/{name}/student-small/init"], "lie one inside the other"),
     ):
-        assert main(["run", RECIPE, *args, *[x for item in extra for x in ("--set", item)], "--quiet"]) == 2
+        assert main(["run", RECIPE, *args, *set_args(*extra), "--quiet"]) == 2
         assert message in capsys.readouterr().err
     # `fodmp distill` alone reads the trained starting point, and names what trains it where there is none.
     elsewhere = ["--set", "distill.init_teacher.run_dir=runs/none"]

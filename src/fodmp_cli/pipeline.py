@@ -139,6 +139,7 @@ def run_stage(
     body: Callable[[bool], dict[str, Any]],
     adopt_unstamped: bool = False,
     aliases: Collection[str] = (),
+    required: Path | None = None,
 ) -> tuple[dict[str, Any], str]:
     """Run ``body(resume)`` unless ``output`` is complete for ``key``; returns (result, what happened).
 
@@ -146,6 +147,8 @@ def run_stage(
     for stages whose resume itself verifies compatibility (collect refuses a store of another env or config).
     ``aliases``: other keys that mean the same inputs (an earlier version's, :func:`earlier_stage_keys`); a stamp
     carrying one is re-stamped with ``key`` and treated as ``key``'s.
+    ``required``: a file the output holds that later stages read; where it went missing, a complete stage is
+    resumed (which writes it again) instead of counting as up to date.
     """
     stamp = read_stamp(output)
     if stamp and stamp.get("key") != key and stamp.get("key") in aliases:
@@ -155,6 +158,8 @@ def run_stage(
         _log(f"{name}: adopting existing {output} (resume checks it matches the recipe)", quiet)
         _write_stamp(output, key, complete=False)
         stamp = read_stamp(output)
+    if stamp and stamp.get("complete") and required is not None and not required.exists():
+        stamp = {**stamp, "complete": False}
     if stamp and stamp.get("key") == key and stamp.get("complete") and output.exists():
         _log(f"{name}: up to date ({output})", quiet)
         return stamp.get("result") or {}, "skipped"
@@ -206,10 +211,7 @@ def record_rollouts_stage(
         ["distill.endpoint_rollouts", "horizon.act", "eval.max_steps"], _key_view(recipe.resolved())
     )
     key = hashlib.sha256((teacher_key + digest).encode()).hexdigest()
-    stamp = read_stamp(rollouts_dir)
-    if stamp and stamp.get("complete") and not recipe.path(rollouts.plan_inputs()).exists():
-        _write_stamp(rollouts_dir, str(stamp.get("key")), complete=False)  # the file went missing: record again
-    return run_stage("record-rollouts", rollouts_dir, key, quiet, body)
+    return run_stage("record-rollouts", rollouts_dir, key, quiet, body, required=recipe.path(rollouts.plan_inputs()))
 
 
 def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[dict[str, Any], str]:
@@ -221,10 +223,6 @@ def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[
     init_recipe = recipe.init_teacher_recipe()
     run_dir = init_recipe.path(init_recipe.teacher.run_dir)
     key = _chained_keys(init_recipe, STAGE_SECTIONS, init_recipe.resolved(), dict.fromkeys(STAGE_SECTIONS, ""))
-    stamp = read_stamp(run_dir)
-    if stamp and stamp.get("complete") and not (run_dir / "policy.safetensors").exists():
-        # the policy went missing: resume, which rewrites it from the last checkpoint (distill reads that file)
-        _write_stamp(run_dir, str(stamp.get("key")), complete=False)
     return run_stage(
         "train-init-teacher",
         run_dir,
@@ -233,6 +231,7 @@ def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[
         lambda resume: train_teacher(
             init_recipe, resume=resume, device=device, quiet=quiet, stage="train-init-teacher"
         ),
+        required=run_dir / "policy.safetensors",  # resuming a complete run rewrites it from the last checkpoint
     )
 
 

@@ -378,9 +378,9 @@ class Recipe(Section):
                 continue
             mine = self.path(outputs[name])
             for owner, template in outputs.items():
-                theirs = self.path(template)
                 if owner == name:
                     continue
+                theirs = self.path(template)
                 if mine == theirs:
                     raise ValueError(f"{name} is {owner}'s ({template}): give it its own")
                 if mine.is_relative_to(theirs) or theirs.is_relative_to(mine):
@@ -407,13 +407,12 @@ class Recipe(Section):
         init teacher's run directory, steps and dropout, the recipe's teacher settings otherwise."""
         init, network = self.distill.init_teacher, self.distill.network
         assert init is not None and network is not None, "the recipe has no distill.init_teacher"
+        dropout = self.teacher.network.dropout if init.dropout is None else init.dropout
         data = self.model_dump(mode="json")
         data["teacher"].update(
             run_dir=init.run_dir,
             steps=self.teacher.steps if init.steps is None else init.steps,
-            network={**network.model_dump(mode="json"), "dropout": self.teacher.network.dropout}
-            if init.dropout is None
-            else {**network.model_dump(mode="json"), "dropout": init.dropout},
+            network={**network.model_dump(mode="json"), "dropout": dropout},
         )
         # The recipe that trains it, validated as any recipe: its teacher is the starting point, and it has no
         # starting point of its own (its run_dir is this one's teacher.run_dir now).
