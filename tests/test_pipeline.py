@@ -463,6 +463,21 @@ def test_run_trains_the_students_starting_point(
     assert not Path("runs/x").exists()
 
 
+def test_init_teacher_fields_equal_to_the_teachers_read_as_unset() -> None:
+    """Spelling out the default (the teacher's steps and dropout) trains the same starting point, so no key moves;
+    another value moves the starting point's and the student's keys and no earlier one."""
+    base = ["distill.network.width=48", "teacher.network.dropout=0.1", "distill.init_teacher.run_dir=runs/i"]
+    unset = stage_keys(load_recipe(RECIPE, base))
+    teacher_steps = load_recipe(RECIPE).teacher.steps
+    spelled = load_recipe(
+        RECIPE, [*base, f"distill.init_teacher.steps={teacher_steps}", "distill.init_teacher.dropout=0.1"]
+    )
+    assert stage_keys(spelled) == unset
+    assert spelled.init_teacher_recipe().teacher == load_recipe(RECIPE, base).init_teacher_recipe().teacher
+    other = stage_keys(load_recipe(RECIPE, [*base, "distill.init_teacher.dropout=0.2"]))
+    assert other["train-teacher"] == unset["train-teacher"] and other["distill"] != unset["distill"]
+
+
 def test_the_init_teacher_section_is_the_teachers_with_the_students_shape() -> None:
     recipe = load_recipe(RECIPE, ["distill.network.width=48", "teacher.network.dropout=0.1"])
     with pytest.raises(RecipeError, match=r"set distill\.network"):

@@ -83,11 +83,21 @@ def earlier_stage_keys(recipe: Recipe) -> dict[str, set[str]]:
 
 def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
     """The resolved recipe as the stage keys read it: a field added later that is unset (``distill.endpoint_rollouts:
-    None``, ``distill.init_teacher: None``) is left out, so adding it changed no stage's key, and the rollouts' worker
-    count, which no output depends on, is left out too."""
+    None``, ``distill.init_teacher: None``) is left out, so adding it changed no stage's key; ``distill.init_teacher``'s
+    fields equal to the teacher's read as unset; and the rollouts' worker count, which no output depends on, is left
+    out too."""
     view = json.loads(json.dumps(resolved))
-    if view["distill"].get("init_teacher", None) is None:
+    init = view["distill"].get("init_teacher", None)
+    if init is None:
         view["distill"].pop("init_teacher", None)
+    else:
+        # An explicit value equal to the teacher's is the default spelled out: it trains the same starting point, so
+        # it reads as unset, and writing it out re-trains and re-distils nothing.
+        teacher = view["teacher"]
+        if init.get("steps") == teacher["steps"]:
+            init["steps"] = None
+        if init.get("dropout") == teacher["network"].get("dropout"):
+            init["dropout"] = None
     rollouts = view["distill"].get("endpoint_rollouts", None)
     if rollouts is None:
         view["distill"].pop("endpoint_rollouts", None)
