@@ -461,6 +461,18 @@ def test_run_trains_the_students_starting_point(
     assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x", "--quiet"]) == 2
     assert "is not trained yet: `fodmp run RECIPE` trains it" in capsys.readouterr().err
     assert not Path("runs/x").exists()
+    # ... and refuses one its stamp says is stale (trained for steps=6, asked for 5) or unfinished; where `fodmp run`
+    # did not make it (no stamp) it is taken as it is, as init_from would be.
+    assert main(["distill", RECIPE, *args, "--out", "runs/x", "--quiet"]) == 2
+    assert "it was trained for other settings" in capsys.readouterr().err
+    stamp = _stamp_path(init_policy.parent)
+    stamp.write_text(json.dumps({**json.loads(stamp.read_text()), "complete": False}))
+    assert main(["distill", RECIPE, *more, "--out", "runs/x", "--quiet"]) == 2
+    assert "its training did not finish" in capsys.readouterr().err
+    assert not Path("runs/x").exists()
+    stamp.unlink()
+    assert main(["distill", RECIPE, *args, "--out", "runs/x", "--quiet"]) == 0
+    assert read_policy_metadata(Path("runs/x/policy.safetensors"))["initialisation"] == "init_teacher"
 
 
 def test_init_teacher_fields_equal_to_the_teachers_read_as_unset() -> None:

@@ -43,6 +43,7 @@ from fodmp_cli.denoiser import TrajectoryDenoiser, build_denoiser
 from fodmp_cli.diffusion import Level, Preconditioning, karras_sigmas, ode_step, sampler_sigmas
 from fodmp_cli.errors import UserError
 from fodmp_cli.nets import NetShapes
+from fodmp_cli.pipeline import init_teacher_staleness
 from fodmp_cli.recipe import DistillSection, Recipe
 
 
@@ -606,6 +607,13 @@ def distill(
             f"{recipe.path(cfg.init_teacher.run_dir)}: the student's starting point (distill.init_teacher) is not "
             "trained yet: `fodmp run RECIPE` trains it as a stage before distill"
         )
+    if cfg.init_teacher is not None:
+        stale = init_teacher_staleness(recipe)
+        if stale is not None:
+            raise UserError(
+                f"{recipe.path(cfg.init_teacher.run_dir)}: the student's starting point (distill.init_teacher) is "
+                f"not this recipe's: {stale}; `fodmp run RECIPE` trains it again as a stage before distill"
+            )
     if cfg.init_path:
         field = "distill.init_teacher" if cfg.init_teacher is not None else "distill.init_from"
         init_info = _initialise_from(student, recipe.path(cfg.init_path), model_meta, normalizer, field)

@@ -224,6 +224,27 @@ def record_rollouts_stage(
     return run_stage("record-rollouts", rollouts_dir, key, quiet, body, required=recipe.path(rollouts.plan_inputs()))
 
 
+def _init_teacher_key(init_recipe: Recipe) -> str:
+    # The starting point's recipe is a recipe of its own (no starting point, no rollouts): its train-teacher key.
+    keys = _chained_keys(init_recipe, STAGE_SECTIONS, init_recipe.resolved(), dict.fromkeys(STAGE_SECTIONS, ""))
+    return keys["train-teacher"]
+
+
+def init_teacher_staleness(recipe: Recipe) -> str | None:
+    """Why ``distill.init_teacher``'s run directory is not this recipe's starting point, as its stage stamp tells, or
+    None: its training did not finish, or it was trained for other settings. A directory without a stamp was made
+    outside ``fodmp run`` and is taken as it is, as ``distill.init_from`` is (``fodmp distill`` alone)."""
+    init_recipe = recipe.init_teacher_recipe()
+    stamp = read_stamp(init_recipe.path(init_recipe.teacher.run_dir))
+    if stamp is None:
+        return None
+    if not stamp.get("complete"):
+        return "its training did not finish"
+    if stamp.get("key") != _init_teacher_key(init_recipe):
+        return "it was trained for other settings than this recipe's teacher and distill.init_teacher"
+    return None
+
+
 def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[dict[str, Any], str]:
     """The ``distill.init_teacher`` stage: the student's starting point, trained as the recipe's teacher would be
     with :meth:`Recipe.init_teacher_recipe`'s section, keyed as that recipe's train-teacher (``fodmp run``,
@@ -232,11 +253,10 @@ def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[
 
     init_recipe = recipe.init_teacher_recipe()
     run_dir = init_recipe.path(init_recipe.teacher.run_dir)
-    key = _chained_keys(init_recipe, STAGE_SECTIONS, init_recipe.resolved(), dict.fromkeys(STAGE_SECTIONS, ""))
     return run_stage(
         "train-init-teacher",
         run_dir,
-        key["train-teacher"],
+        _init_teacher_key(init_recipe),
         quiet,
         lambda resume: train_teacher(
             init_recipe, resume=resume, device=device, quiet=quiet, stage="train-init-teacher"
