@@ -464,7 +464,8 @@ def test_run_trains_the_students_starting_point(
     # ... and refuses one its stamp says is stale (trained for steps=6, asked for 5) or unfinished; where `fodmp run`
     # did not make it (no stamp) it is taken as it is, as init_from would be.
     assert main(["distill", RECIPE, *args, "--out", "runs/x", "--quiet"]) == 2
-    assert "it was trained for other settings" in capsys.readouterr().err
+    assert "stamp says it was trained for other settings" in capsys.readouterr().err
+    assert main(["distill", RECIPE, *more, "--out", "runs/y", "--quiet"]) == 0  # the stamp's own settings
     stamp = _stamp_path(init_policy.parent)
     stamp.write_text(json.dumps({**json.loads(stamp.read_text()), "complete": False}))
     assert main(["distill", RECIPE, *more, "--out", "runs/x", "--quiet"]) == 2
