@@ -1,0 +1,15 @@
+# MetaWorld button-press-v3 with a 256-wide one-step student (distill.network), distilled from the recipe's 512-wide teacher
+# and started from a 256-wide teacher that `fodmp run` trains on the same data first (distill.init_teacher). The data
+# and the 512-wide teacher are metaworld-button-press.yaml's (same name, same sections), so a run of that recipe is reused.
+# One command:
+#   fodmp run recipes/metaworld-button-press-w256.yaml
+# Made from scratch by `fodmp run` with these sections (2026-12-15): 100% on the 200 held-out seeds, as the re-
+# made MPD (100%), and 26.8x faster per plan than MPD warm (0.21 against 5.68 ms, fused, quiet machine), 14.9x
+# with the two taking turns, 11.6x in the eval loop (two evals sharing the machine) (README, Latency, "A smaller
+# student"; benchmarks/results/narrow-students-recipe.json).
+extends: metaworld-button-press.yaml
+distill:
+  run_dir: runs/{name}/student-w256
+  network: {kind: mlp, width: 256, depth: 3}
+  init_teacher:
+    run_dir: runs/{name}/teacher-w256
