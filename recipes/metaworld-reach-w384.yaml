@@ -13,5 +13,8 @@ extends: metaworld-reach.yaml
 distill:
   run_dir: runs/{name}/student-w384
   network: {kind: mlp, width: 384, depth: 3}
+  # The endpoint term on the demonstrations' states (no jitter: reach reads its goal from the observation):
+  # 96.0% on the held-out seeds against 92.5% without it, 93.0% against 93.5% on seeds 1100000-1100199.
+  endpoint_weight: 1.0
   init_teacher:
     run_dir: runs/{name}/teacher-w384
