@@ -3,12 +3,11 @@
 # and the 512-wide teacher are metaworld-reach.yaml's (same name, same sections), so a run of that recipe is reused.
 # One command:
 #   fodmp run recipes/metaworld-reach-w384.yaml
-# A trade of success for speed, not the default, as pusht-w384.yaml: made from scratch by `fodmp run` (2026-12-15),
-# 92.5% on the 200 held-out seeds against the re-made MPD's 98.5% (-6.0 points, p = 0.008), so it misses the MPD - 5
-# goal, while it plans 12.2x faster than MPD warm (0.42 against 5.12 ms, fused, the other core busy), 11.0x with the
-# two taking turns, 10.6x in the eval loop. At 256 wide reach's student reads 66.5%: distillation damages its
-# starting point there. metaworld-reach.yaml's 512-wide student is within 5 points of MPD at ~9x (README, "Narrow
-# students on every task"; benchmarks/results/narrow-students-recipe.json, reach-narrow-students.json).
+# Made from scratch by `fodmp run` (2026-12-15): 96.0% on the 200 held-out seeds against the re-made MPD's 98.5%
+# (-2.5 points, p = 0.23), 93.0% against 96.0% on seeds 1100000-1100199 (-3.0), and 15.4x faster per plan than MPD
+# warm (0.38 against 5.76 ms, fused, quiet machine), 10.6x with the two taking turns, 11.5x in the eval loop. At 256
+# wide reach's student reads 66.5%: distillation damages its starting point there (README, "Narrow students on every
+# task"; benchmarks/results/narrow-students-recipe.json, reach-narrow-students.json).
 extends: metaworld-reach.yaml
 distill:
   run_dir: runs/{name}/student-w384
