@@ -578,18 +578,19 @@ def distill(
             "distill.inference_steps > 1 needs variant trajectory or paper_inference_noise teacher_estimate"
         )
     # The starting point is checked before the teacher and the data are loaded: a refusal comes at once.
-    if cfg.init_teacher is not None and not recipe.path(cfg.init_teacher.run_dir).exists():
-        raise UserError(
-            f"{recipe.path(cfg.init_teacher.run_dir)}: the student's starting point (distill.init_teacher) is not "
-            "trained yet: `fodmp run RECIPE` trains it as a stage before distill"
-        )
     if cfg.init_teacher is not None:
-        stale, stale_stamp = init_teacher_staleness(recipe)
+        init_dir = recipe.path(cfg.init_teacher.run_dir)
+        if not init_dir.exists():
+            raise UserError(
+                f"{init_dir}: the student's starting point (distill.init_teacher) is not trained yet: `fodmp run "
+                "RECIPE` trains it as a stage before distill"
+            )
+        stale = init_teacher_staleness(recipe)
         if stale is not None:
             raise UserError(
-                f"{recipe.path(cfg.init_teacher.run_dir)}: the student's starting point (distill.init_teacher) is "
-                f"not this recipe's: {stale} ({stale_stamp}); `fodmp run RECIPE` resumes or re-trains it as a stage "
-                "before distill, and removing the stamp takes the directory as it is"
+                f"{init_dir}: the student's starting point (distill.init_teacher) is not this recipe's: {stale}; "
+                "`fodmp run RECIPE` resumes or re-trains it as a stage before distill, and removing the stamp takes "
+                "the directory as it is"
             )
     started = time.time()
     teacher_path = resolve_policy_path(teacher_dir or recipe.path(recipe.teacher.run_dir))

@@ -230,21 +230,21 @@ def _init_teacher_key(init_recipe: Recipe) -> str:
     return keys["train-teacher"]
 
 
-def init_teacher_staleness(recipe: Recipe) -> tuple[str | None, Path]:
-    """Why ``distill.init_teacher``'s run directory is not this recipe's starting point, as its stage stamp (returned
-    beside) tells, or None: its training did not finish, or it was trained for other settings (the key reads the
-    recipe's text, so another spelling of the same ``run_dir`` reads as other settings too). A directory without a
-    stamp was made outside ``fodmp run`` and is taken as it is, as ``distill.init_from`` is (``fodmp distill``)."""
+def init_teacher_staleness(recipe: Recipe) -> str | None:
+    """Why ``distill.init_teacher``'s run directory is not this recipe's starting point, as its stage stamp tells, or
+    None: its training did not finish, or it was trained for other settings (the key reads the recipe's text, so
+    another spelling of the same ``run_dir`` reads as other settings too). A directory without a stamp was made
+    outside ``fodmp run`` and is taken as it is, as ``distill.init_from`` is (``fodmp distill``)."""
     init_recipe = recipe.init_teacher_recipe()
     run_dir = init_recipe.path(init_recipe.teacher.run_dir)
     stamp = read_stamp(run_dir)
     if stamp is None:
-        return None, _stamp_path(run_dir)
+        return None
     if not stamp.get("complete"):
-        return "its training did not finish", _stamp_path(run_dir)
+        return f"its training did not finish, its stage stamp says ({_stamp_path(run_dir)})"
     if stamp.get("key") != _init_teacher_key(init_recipe):
-        return "its stage stamp says it was trained for other settings", _stamp_path(run_dir)
-    return None, _stamp_path(run_dir)
+        return f"its stage stamp says it was trained for other settings ({_stamp_path(run_dir)})"
+    return None
 
 
 def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[dict[str, Any], str]:
