@@ -1,6 +1,7 @@
-# MetaWorld handle-press-v3 with a 256-wide one-step student (distill.network), distilled from the recipe's 512-wide teacher
-# and started from a 256-wide teacher that `fodmp run` trains on the same data first (distill.init_teacher). The data
-# and the 512-wide teacher are metaworld-handle-press.yaml's (same name, same sections), so a run of that recipe is reused.
+# MetaWorld handle-press-v3 with a 256-wide one-step student (distill.network), distilled from the recipe's 512-wide
+# teacher and started from a 256-wide teacher that `fodmp run` trains on the same data first (distill.init_teacher). The
+# data and the 512-wide teacher are metaworld-handle-press.yaml's (same name, same sections), so a run of that recipe is
+# reused.
 # One command:
 #   fodmp run recipes/metaworld-handle-press-w256.yaml
 # Made from scratch by `fodmp run` with these sections (2026-12-15): 100% on the 200 held-out seeds, as the re-
