@@ -498,6 +498,67 @@ def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(
     assert expected > 1e-3  # an untrained student is measurably off the teacher's plan: the term can fail
 
 
+def test_consistency_weight_zero_fits_the_top_level_alone_to_the_teachers_plan() -> None:
+    torch.manual_seed(0)
+    meta = model_meta("paper")
+    meta["student"]["top_noise_projection"] = True
+    teacher, student = build_denoiser(meta).eval(), build_student(meta)
+    cfg = DistillSection(grid_size=4, consistency_weight=0.0, endpoint_weight=0.5, endpoint_obs_noise=0.1)
+    sampler = {"solver": "euler", "steps": 6, "sigma_min": 0.05, "sigma_max": 5.0}
+    task = ConsistencyDistillationTask(
+        bimodal_windows(64, torch.Generator().manual_seed(0)), None, teacher, cfg, sampler
+    )
+    batch = task.sample_batch(torch.Generator().manual_seed(1), 32, torch.device("cpu"))
+    calls: list[tuple[torch.Tensor, ...]] = []
+    loss, metrics = task._consistency_loss(Recording(student, calls), student, batch, torch.Generator().manual_seed(2))
+    # One forward, over the batch once, all of it at the top level: no grid level is drawn, no consistency target.
+    assert len(calls) == 1
+    inp, seen_obs, _, _, sigma = calls[0]
+    assert inp.shape[0] == 32 and bool((sigma == cfg.sigma_max).all())
+    replay = torch.Generator().manual_seed(2)  # the endpoint draws come first: z, then the jitter
+    z = torch.randn(batch["traj"].shape, generator=replay)
+    obs = batch["obs"] + 0.1 * torch.randn(batch["obs"].shape, generator=replay)
+    y0, dy0 = batch["y0"], batch["dy0"]
+    torch.testing.assert_close(seen_obs, obs)
+    theta = projected_parameter_noise(z, student.top_noise_basis, student.decoder.num_params, torch.Generator())
+    torch.testing.assert_close(inp, theta)
+    with torch.no_grad():
+        plan_params = teacher.sample(obs, y0, dy0, geometric_sigmas(5.0, 0.05, 6).float(), "euler", noise=z)
+        plan = teacher.decode(plan_params, y0, dy0)[0]
+        mine = student.decode(student(theta, obs, y0, dy0, cfg.sigma_max), y0, dy0)[0]
+    expected = float(pseudo_huber(mine - plan).mean())
+    assert metrics == {"consistency_loss": 0.0, "endpoint_loss": pytest.approx(expected, rel=1e-4)}
+    assert float(loss.detach()) == pytest.approx(0.5 * expected, rel=1e-4)
+    assert expected > 1e-3  # an untrained student is off the teacher's plan: the loss can fail
+    loss.backward()  # the loss trains the student
+    assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in student.parameters())
+
+
+def test_consistency_weight_scales_algorithm_1s_term_beside_the_endpoint_term() -> None:
+    torch.manual_seed(0)
+    meta = model_meta("paper")
+    meta["student"]["top_noise_projection"] = True
+    teacher, student = build_denoiser(meta).eval(), build_student(meta)
+    sampler = {"solver": "euler", "steps": 3, "sigma_min": 0.05, "sigma_max": 5.0}
+    windows = bimodal_windows(64, torch.Generator().manual_seed(0))
+
+    def loss_of(weight: float) -> tuple[float, dict[str, float]]:
+        cfg = DistillSection(grid_size=4, consistency_weight=weight, endpoint_weight=1.0)
+        task = ConsistencyDistillationTask(windows, None, teacher, cfg, sampler)
+        batch = task.sample_batch(torch.Generator().manual_seed(1), 16, torch.device("cpu"))
+        loss, metrics = task._consistency_loss(student, student, batch, torch.Generator().manual_seed(2))
+        return float(loss.detach()), metrics
+
+    full, full_metrics = loss_of(1.0)
+    quarter, metrics = loss_of(0.25)
+    assert metrics == pytest.approx(full_metrics)  # the same draws, the same terms
+    assert full == pytest.approx(metrics["consistency_loss"] + metrics["endpoint_loss"], rel=1e-5)
+    assert quarter == pytest.approx(0.25 * metrics["consistency_loss"] + metrics["endpoint_loss"], rel=1e-5)
+    assert metrics["consistency_loss"] > 1e-6
+    with pytest.raises(ValueError, match="no loss to learn"):
+        DistillSection(consistency_weight=0.0)
+
+
 def test_endpoint_term_draws_its_states_from_recorded_plan_inputs() -> None:
     torch.manual_seed(0)
     meta = model_meta("paper")

@@ -264,7 +264,8 @@ def _key_before_act_left_it(recipe_path: str, overrides: list[str]) -> dict[str,
     }
     keys, previous = {}, ""
     resolved = recipe.resolved()
-    for later in ("endpoint_rollouts", "init_teacher"):  # later fields (unset here), which those versions lacked
+    # later fields (unset or at their defaults here), which those versions lacked
+    for later in ("endpoint_rollouts", "init_teacher", "consistency_weight"):
         del resolved["distill"][later]
     for stage, names in sections.items():
         digest = recipe.section_digest(names, resolved)
@@ -520,6 +521,14 @@ def test_an_unset_endpoint_rollouts_changes_no_stage_key() -> None:
     assert stage_keys(load_recipe(str(REPO / "recipes" / "pusht.yaml")))["distill"] == (
         "b0babaf7d6a7af0a1ae5431f03f5ea8b2a140d32e55beee39d401b5565a9a698"
     )
+
+
+def test_consistency_weight_at_its_default_changes_no_stage_key() -> None:
+    """Added after every run so far: written out at 1 it is what they did; any other value re-distils."""
+    keys = stage_keys(load_recipe(RECIPE))
+    assert stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=1.0"])) == keys
+    other = stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=0.5"]))
+    assert other["train-teacher"] == keys["train-teacher"] and other["distill"] != keys["distill"]
 
 
 def test_stage_errors_exit_2(

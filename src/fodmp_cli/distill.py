@@ -390,12 +390,14 @@ class ConsistencyDistillationTask:
         cfg = self.cfg
         traj, obs, y0, dy0 = batch["traj"], batch["obs"], batch["y0"], batch["dy0"]
         batch_size, k = traj.shape[0], cfg.skip
+        student = model.module if hasattr(model, "module") else model
+        if cfg.consistency_weight <= 0:
+            return self._endpoint_only_loss(model, student, batch, generator)
         grid = self.grid.to(traj.device, traj.dtype)
         n = torch.randint(0, cfg.grid_size - k, (batch_size,), generator=generator).to(traj.device)
         t_n, t_nk = grid[n], grid[n + k]
         noise = torch.randn(traj.shape, generator=generator).to(traj.device)
         tau_nk = traj + t_nk.view(-1, 1, 1) * noise
-        student = model.module if hasattr(model, "module") else model
         with torch.no_grad():
             tau_hat_n = self._teacher_ode(batch, tau_nk, t_nk, t_n)
             if cfg.variant == "trajectory":
@@ -423,13 +425,7 @@ class ConsistencyDistillationTask:
             return (weight * self._distance(student, pred, target, y0, dy0)).mean(), {}
         # Endpoint term: the same observations with fresh noise z, the student at sigma_max against the teacher's
         # full sampler from z. One forward over both halves (DDP all-reduces once per step).
-        end_noise = torch.randn(traj.shape, generator=generator).to(traj.device)
-        end = {k: batch.get(f"endpoint_{k}", batch[k]) for k in ("obs", "y0", "dy0")}
-        if cfg.endpoint_obs_noise > 0:
-            end["obs"] = end["obs"] + cfg.endpoint_obs_noise * torch.randn(obs.shape, generator=generator).to(obs)
-        with torch.no_grad():
-            plan = self._teacher_plan(end, end_noise)
-            end_in = self._top_input(student, end_noise, student_in.shape[1], generator)
+        end, end_in, plan = self._endpoint_inputs(student, batch, generator)
         top_sigma = torch.full_like(t_nk, cfg.sigma_max)
         both = model(
             torch.cat([student_in, end_in]),
@@ -442,7 +438,36 @@ class ConsistencyDistillationTask:
         consistency = (weight * self._distance(student, pred, target, y0, dy0)).mean()
         endpoint = self._plan_distance(student, end_pred, plan, end["y0"], end["dy0"]).mean()
         metrics = {"consistency_loss": float(consistency.detach()), "endpoint_loss": float(endpoint.detach())}
-        return consistency + cfg.endpoint_weight * endpoint, metrics
+        return cfg.consistency_weight * consistency + cfg.endpoint_weight * endpoint, metrics
+
+    def _endpoint_inputs(
+        self, student: ConsistencyStudent, batch: dict[str, torch.Tensor], generator: torch.Generator
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        """The endpoint term's observations (the batch's, or the pool's, jittered as the recipe says), the student's
+        top-level input for fresh unit trajectory noise z, and the frozen teacher's plan (positions) from z."""
+        cfg, traj = self.cfg, batch["traj"]
+        end_noise = torch.randn(traj.shape, generator=generator).to(traj.device)
+        end = {k: batch.get(f"endpoint_{k}", batch[k]) for k in ("obs", "y0", "dy0")}
+        if cfg.endpoint_obs_noise > 0:
+            jitter = torch.randn(batch["obs"].shape, generator=generator).to(batch["obs"])
+            end["obs"] = end["obs"] + cfg.endpoint_obs_noise * jitter
+        with torch.no_grad():
+            plan = self._teacher_plan(end, end_noise)
+            end_in = self._top_input(student, end_noise, student.decoder.num_params, generator)
+        return end, end_in, plan
+
+    def _endpoint_only_loss(
+        self, model: nn.Module, student: ConsistencyStudent, batch: dict[str, torch.Tensor], generator: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """``consistency_weight: 0``: the endpoint term alone, the student's one-call plan from z against the
+        teacher's sampler from z. No grid level is drawn and no consistency target made: only the top level, the
+        one one-step inference reads, is fitted."""
+        end, end_in, plan = self._endpoint_inputs(student, batch, generator)
+        top_sigma = torch.full((len(end_in),), self.cfg.sigma_max, dtype=end_in.dtype, device=end_in.device)
+        end_pred = model(end_in, end["obs"], end["y0"], end["dy0"], top_sigma)
+        endpoint = self._plan_distance(student, end_pred, plan, end["y0"], end["dy0"]).mean()
+        metrics = {"consistency_loss": 0.0, "endpoint_loss": float(endpoint.detach())}
+        return self.cfg.endpoint_weight * endpoint, metrics
 
     def loss(self, model, batch, emas, generator):
         return self._consistency_loss(model, emas["target"], batch, generator)

@@ -83,9 +83,9 @@ def earlier_stage_keys(recipe: Recipe) -> dict[str, set[str]]:
 
 def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
     """The resolved recipe as the stage keys read it: a field added later that is unset (``distill.endpoint_rollouts:
-    None``, ``distill.init_teacher: None``) is left out, so adding it changed no stage's key; ``distill.init_teacher``'s
-    fields equal to the teacher's read as unset; and the rollouts' worker count, which no output depends on, is left
-    out too."""
+    None``, ``distill.init_teacher: None``) or at its default (``distill.consistency_weight: 1``) is left out, so
+    adding it changed no stage's key; ``distill.init_teacher``'s fields equal to the teacher's read as unset; and the
+    rollouts' worker count, which no output depends on, is left out too."""
     view = json.loads(json.dumps(resolved))
     init = view["distill"].get("init_teacher", None)
     if init is None:
@@ -98,6 +98,8 @@ def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
             init["steps"] = None
         if init.get("dropout") == teacher["network"].get("dropout"):
             init["dropout"] = None
+    if view["distill"].get("consistency_weight") == 1.0:  # added later; its default is what every earlier run did
+        view["distill"].pop("consistency_weight")
     rollouts = view["distill"].get("endpoint_rollouts", None)
     if rollouts is None:
         view["distill"].pop("endpoint_rollouts", None)

@@ -230,6 +230,13 @@ class DistillSection(Section):
         "noise-to-plan map, Luhman & Luhman 2021). 0 (default): Algorithm 1's loss only. Needs variant trajectory or "
         "paper_top_input noise_projection, where the student's top-level input is a function of z",
     )
+    consistency_weight: float = Field(
+        1.0,
+        ge=0.0,
+        description="weight of Algorithm 1's consistency loss. 0, with endpoint_weight > 0, distils the teacher's "
+        "noise-to-plan map at the top level alone (direct distillation, Luhman & Luhman 2021): only the level one-step "
+        "inference uses is fitted, and a step skips the consistency half's teacher calls. 1 (default): Algorithm 1",
+    )
     endpoint_obs_noise: float = Field(
         0.0,
         ge=0.0,
@@ -295,6 +302,10 @@ class DistillSection(Section):
             raise ValueError("give init_from (a trained teacher) or init_teacher (trained by fodmp run), not both")
         if self.init_teacher is not None and self.network is None:
             raise ValueError("init_teacher trains a teacher of the student's own network: set distill.network")
+        if self.consistency_weight <= 0 and self.endpoint_weight <= 0:
+            raise ValueError(
+                "consistency_weight and endpoint_weight are both 0: the student would have no loss to learn"
+            )
         if (self.endpoint_obs_noise > 0 or self.endpoint_observations_file) and self.endpoint_weight <= 0:
             raise ValueError("endpoint_obs_noise, endpoint_observations and endpoint_rollouts need endpoint_weight > 0")
         if self.endpoint_weight > 0 and self.variant == "paper" and self.top_input != "noise_projection":
