@@ -498,12 +498,15 @@ def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(
     assert expected > 1e-3  # an untrained student is measurably off the teacher's plan: the term can fail
 
 
-def test_consistency_weight_zero_fits_the_top_level_alone_to_the_teachers_plan() -> None:
+@pytest.mark.parametrize("variant", ["paper", "trajectory"])
+def test_consistency_weight_zero_fits_the_top_level_alone_to_the_teachers_plan(variant: str) -> None:
     torch.manual_seed(0)
-    meta = model_meta("paper")
-    meta["student"]["top_noise_projection"] = True
+    meta = model_meta(variant)
+    meta["student"]["top_noise_projection"] = variant == "paper"
     teacher, student = build_denoiser(meta).eval(), build_student(meta)
-    cfg = DistillSection(grid_size=4, consistency_weight=0.0, endpoint_weight=0.5, endpoint_obs_noise=0.1)
+    cfg = DistillSection(
+        variant=variant, grid_size=4, consistency_weight=0.0, endpoint_weight=0.5, endpoint_obs_noise=0.1
+    )
     sampler = {"solver": "euler", "steps": 6, "sigma_min": 0.05, "sigma_max": 5.0}
     task = ConsistencyDistillationTask(
         bimodal_windows(64, torch.Generator().manual_seed(0)), None, teacher, cfg, sampler
@@ -520,7 +523,10 @@ def test_consistency_weight_zero_fits_the_top_level_alone_to_the_teachers_plan()
     obs = batch["obs"] + 0.1 * torch.randn(batch["obs"].shape, generator=replay)
     y0, dy0 = batch["y0"], batch["dy0"]
     torch.testing.assert_close(seen_obs, obs)
-    theta = projected_parameter_noise(z, student.top_noise_basis, student.decoder.num_params, torch.Generator())
+    if variant == "paper":
+        theta = projected_parameter_noise(z, student.top_noise_basis, student.decoder.num_params, torch.Generator())
+    else:
+        theta = z * cfg.sigma_max
     torch.testing.assert_close(inp, theta)
     with torch.no_grad():
         plan_params = teacher.sample(obs, y0, dy0, geometric_sigmas(5.0, 0.05, 6).float(), "euler", noise=z)
