@@ -5,8 +5,8 @@
 #   fodmp run recipes/metaworld-peg-insert-side-w384.yaml
 # Made by that command (2026-12-15): 95.5% on the 200 held-out seeds against the MPD's 92.0% (+3.5 points, p = 0.21)
 # and the 256-wide student's 87.5%; 97.0% on seeds 1100000-1100199 against 95.5% (DP: 98.0% on both). It plans
-# 10.3-13.4x faster than MPD warm, as fast as metaworld-reach-w384.yaml timed beside it (README, "Narrow students on
-# every task"; benchmarks/results/paired-peg-w384-{200,val200}.json).
+# 10.3-10.8x faster than MPD warm on a slow machine, its plan as quick as metaworld-reach-w384.yaml's timed beside it
+# (README, "Narrow students on every task"; benchmarks/results/paired-peg-w384-{200,val200}.json).
 extends: metaworld-peg-insert-side.yaml
 distill:
   run_dir: runs/{name}/student-w384

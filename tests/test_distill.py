@@ -533,7 +533,7 @@ def test_consistency_weight_zero_fits_the_top_level_alone_to_the_teachers_plan(v
         plan = teacher.decode(plan_params, y0, dy0)[0]
         mine = student.decode(student(theta, obs, y0, dy0, cfg.sigma_max), y0, dy0)[0]
     expected = float(pseudo_huber(mine - plan).mean())
-    assert metrics == {"consistency_loss": 0.0, "endpoint_loss": pytest.approx(expected, rel=1e-4)}
+    assert metrics == {"endpoint_loss": pytest.approx(expected, rel=1e-4)}  # no consistency term, none logged
     assert float(loss.detach()) == pytest.approx(0.5 * expected, rel=1e-4)
     assert expected > 1e-3  # an untrained student is off the teacher's plan: the loss can fail
     loss.backward()  # the loss trains the student
@@ -563,6 +563,9 @@ def test_consistency_weight_scales_algorithm_1s_term_beside_the_endpoint_term() 
     assert metrics["consistency_loss"] > 1e-6
     with pytest.raises(ValueError, match="no loss to learn"):
         DistillSection(consistency_weight=0.0)
+    with pytest.raises(ValueError, match="would only rescale the loss"):
+        DistillSection(consistency_weight=0.5)
+    assert DistillSection(consistency_weight=1).consistency_weight == 1.0  # the default, written as YAML's integer
 
 
 def test_endpoint_term_draws_its_states_from_recorded_plan_inputs() -> None:

@@ -527,8 +527,10 @@ def test_consistency_weight_at_its_default_changes_no_stage_key() -> None:
     """Added after every run so far: written out at 1 it is what they did; any other value re-distils."""
     keys = stage_keys(load_recipe(RECIPE))
     assert stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=1.0"])) == keys
-    other = stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=0.5"]))
-    assert other["train-teacher"] == keys["train-teacher"] and other["distill"] != keys["distill"]
+    assert stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=1"])) == keys
+    other = stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=0.5", "distill.endpoint_weight=1.0"]))
+    endpoint_only = stage_keys(load_recipe(RECIPE, ["distill.endpoint_weight=1.0"]))
+    assert other["train-teacher"] == keys["train-teacher"] and other["distill"] != endpoint_only["distill"]
 
 
 def test_stage_errors_exit_2(

@@ -466,8 +466,8 @@ class ConsistencyDistillationTask:
         top_sigma = torch.full((len(end_in),), self.cfg.sigma_max, dtype=end_in.dtype, device=end_in.device)
         end_pred = model(end_in, end["obs"], end["y0"], end["dy0"], top_sigma)
         endpoint = self._plan_distance(student, end_pred, plan, end["y0"], end["dy0"]).mean()
-        metrics = {"consistency_loss": 0.0, "endpoint_loss": float(endpoint.detach())}
-        return self.cfg.endpoint_weight * endpoint, metrics
+        # No consistency_loss entry: the term is not computed, and a 0 would read as a perfect fit.
+        return self.cfg.endpoint_weight * endpoint, {"endpoint_loss": float(endpoint.detach())}
 
     def loss(self, model, batch, emas, generator):
         return self._consistency_loss(model, emas["target"], batch, generator)
