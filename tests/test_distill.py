@@ -16,6 +16,7 @@ from fodmp_cli.distill import (
     _weight_shape,
     build_student,
     decoder_noise_basis,
+    distill_emas,
     projected_parameter_noise,
     pseudo_huber,
     student_model_meta,
@@ -538,6 +539,17 @@ def test_consistency_weight_zero_fits_the_top_level_alone_to_the_teachers_plan(v
     assert expected > 1e-3  # an untrained student is off the teacher's plan: the loss can fail
     loss.backward()  # the loss trains the student
     assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in student.parameters())
+
+
+def test_only_a_consistency_term_keeps_a_target_network() -> None:
+    assert distill_emas(DistillSection()) == {"target": 0.95}
+    assert distill_emas(DistillSection(target_ema=0.9, consistency_weight=0.5, endpoint_weight=1.0)) == {"target": 0.9}
+    assert distill_emas(DistillSection(consistency_weight=0.0, endpoint_weight=1.0)) == {}
+    teacher, windows = build_denoiser(model_meta("paper")).eval(), bimodal_windows(8, torch.Generator())
+    task = ConsistencyDistillationTask(windows, None, teacher, DistillSection())
+    batch = task.sample_batch(torch.Generator().manual_seed(1), 8, torch.device("cpu"))
+    with pytest.raises(ValueError, match="target network"):
+        task.loss(build_student(model_meta("paper")), batch, {}, torch.Generator())
 
 
 def test_consistency_weight_scales_algorithm_1s_term_beside_the_endpoint_term() -> None:

@@ -289,6 +289,12 @@ def pseudo_huber(diff: torch.Tensor) -> torch.Tensor:
     return torch.sqrt((flat**2).sum(dim=1) + c * c) - c
 
 
+def distill_emas(cfg: DistillSection) -> dict[str, float]:
+    """The EMAs distillation keeps besides the evaluation one: the target network phi^- (decay ``target_ema``), which
+    only the consistency term reads, so ``consistency_weight: 0`` keeps none."""
+    return {"target": cfg.target_ema} if cfg.consistency_weight > 0 else {}
+
+
 class ConsistencyDistillationTask:
     """Algorithm 1 as a :class:`fodmp_cli.train.TrainTask` (the target network is the loop's ``target`` EMA)."""
 
@@ -385,7 +391,11 @@ class ConsistencyDistillationTask:
         return pseudo_huber(diff) if self.cfg.distance == "pseudo_huber" else (diff.reshape(len(diff), -1) ** 2).mean(1)
 
     def _consistency_loss(
-        self, model: nn.Module, target_net: nn.Module, batch: dict[str, torch.Tensor], generator: torch.Generator
+        self,
+        model: nn.Module,
+        target_net: nn.Module | None,
+        batch: dict[str, torch.Tensor],
+        generator: torch.Generator,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.cfg
         traj, obs, y0, dy0 = batch["traj"], batch["obs"], batch["y0"], batch["dy0"]
@@ -393,6 +403,8 @@ class ConsistencyDistillationTask:
         student = model.module if hasattr(model, "module") else model
         if cfg.consistency_weight <= 0:
             return self._endpoint_only_loss(model, student, batch, generator)
+        if target_net is None:
+            raise ValueError("the consistency term needs the target network phi^- (the loop's 'target' EMA)")
         grid = self.grid.to(traj.device, traj.dtype)
         n = torch.randint(0, cfg.grid_size - k, (batch_size,), generator=generator).to(traj.device)
         t_n, t_nk = grid[n], grid[n + k]
@@ -470,7 +482,7 @@ class ConsistencyDistillationTask:
         return self.cfg.endpoint_weight * endpoint, {"endpoint_loss": float(endpoint.detach())}
 
     def loss(self, model, batch, emas, generator):
-        return self._consistency_loss(model, emas["target"], batch, generator)
+        return self._consistency_loss(model, emas.get("target"), batch, generator)
 
     @torch.no_grad()
     def validation_loss(self, model: nn.Module, generator: torch.Generator, device: torch.device) -> float | None:
@@ -660,7 +672,7 @@ def distill(
             )
     if student.teacher_net is not None:
         student.teacher_net.load_state_dict(teacher.net.state_dict())
-    settings = train_settings(cfg, steps, recipe.seed, extra_emas={"target": cfg.target_ema})
+    settings = train_settings(cfg, steps, recipe.seed, extra_emas=distill_emas(cfg))
     pool, pool_info = (
         _endpoint_pool(recipe, teacher_meta, normalizer) if cfg.endpoint_observations_file else (None, None)
     )
