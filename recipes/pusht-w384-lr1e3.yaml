@@ -1,0 +1,14 @@
+# Push-T's 384-wide student (pusht-w384.yaml) distilled at learning rate 1e-3 instead of 3e-4. The narrow Push-T
+# students underfit the teacher's noise-to-plan map even on their own training windows (README, "Narrow students on
+# every task", benchmarks/results/consistency-pusht-narrow-train.json), so a larger step was tried; it was the only
+# setting tried for this reason. The data, the 512-wide teacher and the 384-wide starting point are pusht-w384.yaml's.
+#   fodmp run recipes/pusht-w384-lr1e3.yaml
+# Made (2026-12-15) with `fodmp distill recipes/pusht-w384.yaml --set distill.optim.lr=1e-3 --out
+# runs/pusht/student-w384-lr1e3`, the same distill stage: 88.7% on the 300 held-out seeds against MPD's 89.7% (-1.0
+# points, p = 0.78) and 88.3% on the 300 fresh ones against 93.0% (-4.7, p = 0.06), so within 5 points on both, at
+# pusht-w384.yaml's speed (same network: 13.5-13.8x warm, 9.1-10.7x taking turns, 10.3-10.5x in the eval loop).
+# (benchmarks/results/paired-pusht-w384-lr1e3-{300,val300}.json.)
+extends: pusht-w384.yaml
+distill:
+  run_dir: runs/{name}/student-w384-lr1e3
+  optim: {lr: 1.0e-3}
