@@ -514,7 +514,7 @@ def test_consistency_weight_zero_fits_the_top_level_alone_to_the_teachers_plan(v
     )
     batch = task.sample_batch(torch.Generator().manual_seed(1), 32, torch.device("cpu"))
     calls: list[tuple[torch.Tensor, ...]] = []
-    loss, metrics = task._consistency_loss(Recording(student, calls), student, batch, torch.Generator().manual_seed(2))
+    loss, metrics = task.loss(Recording(student, calls), batch, {}, torch.Generator().manual_seed(2))
     # One forward, over the batch once, all of it at the top level: no grid level is drawn, no consistency target.
     assert len(calls) == 1
     inp, seen_obs, _, _, sigma = calls[0]

@@ -391,20 +391,12 @@ class ConsistencyDistillationTask:
         return pseudo_huber(diff) if self.cfg.distance == "pseudo_huber" else (diff.reshape(len(diff), -1) ** 2).mean(1)
 
     def _consistency_loss(
-        self,
-        model: nn.Module,
-        target_net: nn.Module | None,
-        batch: dict[str, torch.Tensor],
-        generator: torch.Generator,
+        self, model: nn.Module, target_net: nn.Module, batch: dict[str, torch.Tensor], generator: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.cfg
         traj, obs, y0, dy0 = batch["traj"], batch["obs"], batch["y0"], batch["dy0"]
         batch_size, k = traj.shape[0], cfg.skip
         student = model.module if hasattr(model, "module") else model
-        if cfg.consistency_weight <= 0:
-            return self._endpoint_only_loss(model, student, batch, generator)
-        if target_net is None:
-            raise ValueError("the consistency term needs the target network phi^- (the loop's 'target' EMA)")
         grid = self.grid.to(traj.device, traj.dtype)
         n = torch.randint(0, cfg.grid_size - k, (batch_size,), generator=generator).to(traj.device)
         t_n, t_nk = grid[n], grid[n + k]
@@ -469,11 +461,12 @@ class ConsistencyDistillationTask:
         return end, end_in, plan
 
     def _endpoint_only_loss(
-        self, model: nn.Module, student: ConsistencyStudent, batch: dict[str, torch.Tensor], generator: torch.Generator
+        self, model: nn.Module, batch: dict[str, torch.Tensor], generator: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """``consistency_weight: 0``: the endpoint term alone, the student's one-call plan from z against the
         teacher's sampler from z. No grid level is drawn and no consistency target made: only the top level, the
         one one-step inference reads, is fitted."""
+        student = model.module if hasattr(model, "module") else model
         end, end_in, plan = self._endpoint_inputs(student, batch, generator)
         top_sigma = torch.full((len(end_in),), self.cfg.sigma_max, dtype=end_in.dtype, device=end_in.device)
         end_pred = model(end_in, end["obs"], end["y0"], end["dy0"], top_sigma)
@@ -482,7 +475,11 @@ class ConsistencyDistillationTask:
         return self.cfg.endpoint_weight * endpoint, {"endpoint_loss": float(endpoint.detach())}
 
     def loss(self, model, batch, emas, generator):
-        return self._consistency_loss(model, emas.get("target"), batch, generator)
+        if self.cfg.consistency_weight <= 0:
+            return self._endpoint_only_loss(model, batch, generator)
+        if "target" not in emas:
+            raise ValueError("the consistency term needs the target network phi^- (the loop's 'target' EMA)")
+        return self._consistency_loss(model, emas["target"], batch, generator)
 
     @torch.no_grad()
     def validation_loss(self, model: nn.Module, generator: torch.Generator, device: torch.device) -> float | None:

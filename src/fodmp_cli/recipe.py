@@ -302,11 +302,11 @@ class DistillSection(Section):
             raise ValueError("give init_from (a trained teacher) or init_teacher (trained by fodmp run), not both")
         if self.init_teacher is not None and self.network is None:
             raise ValueError("init_teacher trains a teacher of the student's own network: set distill.network")
+        if self.consistency_weight <= 0 and self.endpoint_weight <= 0:
+            raise ValueError(
+                "consistency_weight and endpoint_weight are both 0: the student would have no loss to learn"
+            )
         if self.consistency_weight != 1.0 and self.endpoint_weight <= 0:
-            if self.consistency_weight <= 0:
-                raise ValueError(
-                    "consistency_weight and endpoint_weight are both 0: the student would have no loss to learn"
-                )
             raise ValueError(
                 f"consistency_weight {self.consistency_weight} weighs Algorithm 1's loss against the endpoint term; "
                 "with endpoint_weight 0 it would only rescale the loss: set endpoint_weight > 0 or leave it at 1"
