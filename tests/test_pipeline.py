@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +107,32 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert "(10 network calls, fused planner, 2 steps of each plan executed)" in capsys.readouterr().out
     assert main(["eval", "stages/teacher", "--episodes", "1", "--act-steps", "17", "--quiet"]) == 2
     assert "a plan of this policy has 16 steps, so execute 1 to 16" in capsys.readouterr().err
+
+
+def test_eval_latency_benchmark_times_both_in_their_rollouts_and_writes_no_report(workdir: Path) -> None:
+    """benchmarks/eval_latency.py: the issue's eval-loop measure, policies taking turns, run dirs left as they were."""
+    before = {p: p.read_bytes() for p in Path(workdir, "stages").glob("*/eval*.json")}
+    out = workdir / "eval-latency.json"
+    script = REPO / "benchmarks" / "eval_latency.py"
+    args = [str(script), "stages/teacher", "stages/student", "--episodes", "1", "--repeats", "2", "--out", str(out)]
+    done = subprocess.run([sys.executable, *args], cwd=workdir, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(out.read_text())
+    assert [[row["method"] for row in rows] for rows in result["rounds"]] == [["mpd", "fodmp"]] * 2
+    assert [row["network_calls_per_plan"] for row in result["rounds"][0]] == [10, 1]
+    for rows, ratios in zip(result["rounds"], result["speedup_p50_first_over_others"], strict=True):
+        assert all(row["plans"] > 0 and row["p50_ms"] > 0 for row in rows)
+        assert ratios == [pytest.approx(rows[0]["p50_ms"] / rows[1]["p50_ms"])]
+    assert "median speed-up" in done.stdout
+    assert {p: p.read_bytes() for p in Path(workdir, "stages").glob("*/eval*.json")} == before
+    missing = subprocess.run(
+        [sys.executable, *args[:1], "stages/teacher", "stages/none"],
+        cwd=workdir,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert missing.returncode != 0 and "stages/none" in missing.stderr and "Traceback" not in missing.stderr
 
 
 def test_recorded_plan_inputs_feed_the_endpoint_term(
