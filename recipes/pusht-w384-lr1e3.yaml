@@ -8,6 +8,8 @@
 # points, p = 0.78) and 88.3% on the 300 fresh ones against 93.0% (-4.7, p = 0.06), so within 5 points on both, at
 # pusht-w384.yaml's speed (same network: 13.5-13.8x warm, 9.1-10.7x taking turns, 10.3-10.5x in the eval loop).
 # (benchmarks/results/paired-pusht-w384-lr1e3-{300,val300}.json.)
+# A second run under seed 1 (same starting point) read 85.0% held out (-4.7) and 90.0% fresh (-3.0): within 5 points
+# on both again, by 0.3 held out (paired-pusht-w384-lr1e3-seed1-{300,val300}.json; README, "Narrow students").
 extends: pusht-w384.yaml
 distill:
   run_dir: runs/{name}/student-w384-lr1e3
