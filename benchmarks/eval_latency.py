@@ -1,9 +1,11 @@
 """Plan latency in the eval loop: the issue's measure, the policies' plans timed inside their own rollouts.
 
-Each policy is rolled out on the same seeds, one policy at a time on one thread, and the policies take turns over
-``--repeats`` rounds, so a drift in the machine's speed falls on all of them alike. Unlike ``latency.py`` the
+Each policy is rolled out on the same seeds, one policy at a time on one thread (``fodmp eval``'s rollouts set it),
+and the policies take turns over ``--repeats`` rounds, so a slow stretch of the machine lands in one round rather
+than on one policy; drift within a round is not shared (compare the rounds). Unlike ``latency.py`` the
 simulator runs between plans: each plan starts with whatever the env's step left in the caches. That is where a
-student whose planning weights outgrow a core's L2 loses against one whose weights fit (README, "Fused planning").
+student whose planning weights outgrow a core's L2 likely loses against one whose weights fit (README, "Narrow
+students on every task").
 Nothing is written into the run directories (the reports go to ``--out`` only).
 
     python benchmarks/eval_latency.py runs/metaworld-reach/teacher runs/metaworld-reach/student-w384 \
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 from pathlib import Path
 
@@ -49,12 +52,19 @@ def measure(policies: list[str], episodes: int, seed: int, repeats: int) -> dict
     return {
         "episodes": episodes,
         "seed": seed,
-        "threads": torch.get_num_threads(),
+        "threads": torch.get_num_threads(),  # as the rollouts left it: fodmp eval plans on one thread
         "rounds": rounds,
         "speedup_p50_first_over_others": ratios,
         # Per other policy, over the rounds: the median ratio (a single round can catch the machine mid-drift).
         "median_speedup": [statistics.median(r[i] for r in ratios) for i in range(len(policies) - 1)],
     }
+
+
+def _existing_parent(path: Path) -> Path:
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    return parent
 
 
 def main() -> None:
@@ -63,12 +73,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=30)
     parser.add_argument("--seed", type=int, default=1_000_000, help="first eval seed (apart from the data's)")
     parser.add_argument("--repeats", type=int, default=2, help="rounds of the policies taking turns")
-    parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/eval-latency.json"))
     args = parser.parse_args()
     if len(args.policies) < 2 or args.episodes < 1 or args.repeats < 1:
         parser.error("give a reference policy and at least one other, --episodes >= 1 and --repeats >= 1")
-    torch.set_num_threads(args.threads)
+    if args.out.is_dir() or not os.access(_existing_parent(args.out), os.W_OK):  # before minutes of rollouts
+        raise SystemExit(f"error: {args.out}: cannot write the result there")
     try:
         result = measure(args.policies, args.episodes, args.seed, args.repeats)
     except UserError as exc:  # a missing run, seeds that overlap the data's: the message, not a traceback

@@ -124,6 +124,8 @@ def test_eval_latency_benchmark_times_both_in_their_rollouts_and_writes_no_repor
         assert all(row["plans"] > 0 and row["p50_ms"] > 0 for row in rows)
         assert ratios == [pytest.approx(rows[0]["p50_ms"] / rows[1]["p50_ms"])]
     assert "median speed-up" in done.stdout
+    ratios = [r[0] for r in result["speedup_p50_first_over_others"]]
+    assert result["median_speedup"] == [pytest.approx(sum(ratios) / 2)]  # of two rounds, the median is their mean
     assert {p: p.read_bytes() for p in Path(workdir, "stages").glob("*/eval*.json")} == before
     missing = subprocess.run(
         [sys.executable, *args[:1], "stages/teacher", "stages/none"],
@@ -133,6 +135,10 @@ def test_eval_latency_benchmark_times_both_in_their_rollouts_and_writes_no_repor
         timeout=120,
     )
     assert missing.returncode != 0 and "stages/none" in missing.stderr and "Traceback" not in missing.stderr
+    unwritable = subprocess.run(
+        [sys.executable, *args[:-1], "stages"], cwd=workdir, capture_output=True, text=True, timeout=120
+    )  # --out names a directory: refused before any rollout
+    assert unwritable.returncode != 0 and "cannot write" in unwritable.stderr and "Traceback" not in unwritable.stderr
 
 
 def test_recorded_plan_inputs_feed_the_endpoint_term(
