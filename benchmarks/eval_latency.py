@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 from pathlib import Path
 
 import torch
 
 from fodmp_cli.errors import UserError
-from fodmp_cli.evaluate import evaluate, resolve_policy_path
+from fodmp_cli.evaluate import check_writable, evaluate, resolve_policy_path
 
 
 def measure(policies: list[str], episodes: int, seed: int, repeats: int) -> dict:
@@ -60,13 +59,6 @@ def measure(policies: list[str], episodes: int, seed: int, repeats: int) -> dict
     }
 
 
-def _existing_parent(path: Path) -> Path:
-    parent = path.absolute().parent
-    while not parent.exists():
-        parent = parent.parent
-    return parent
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("policies", nargs="+", help="run directories or policy files; the first is the reference")
@@ -77,9 +69,8 @@ def main() -> None:
     args = parser.parse_args()
     if len(args.policies) < 2 or args.episodes < 1 or args.repeats < 1:
         parser.error("give a reference policy and at least one other, --episodes >= 1 and --repeats >= 1")
-    if args.out.is_dir() or not os.access(_existing_parent(args.out), os.W_OK):  # before minutes of rollouts
-        raise SystemExit(f"error: {args.out}: cannot write the result there")
     try:
+        check_writable(args.out, "--out")  # before minutes of rollouts
         result = measure(args.policies, args.episodes, args.seed, args.repeats)
     except UserError as exc:  # a missing run, seeds that overlap the data's: the message, not a traceback
         raise SystemExit(f"error: {exc}") from None

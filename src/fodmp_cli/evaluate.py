@@ -197,7 +197,7 @@ def evaluate(
     if overlap:
         raise UserError(f"eval seeds overlap the training episodes' seeds (e.g. {overlap[:3]}); choose another --seed")
     if record_inputs is not None:
-        _check_writable(record_inputs)
+        check_writable(record_inputs, "--record-inputs")
     started = time.time()
     recording = record_inputs is not None
     chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
@@ -246,10 +246,10 @@ def recipe_act_steps(target: Path, recipe_act: int) -> int | None:
     return recipe_act_override(recipe_act, read_policy_metadata(resolve_policy_path(target))["horizon"])
 
 
-def _check_writable(path: Path) -> None:
-    """Refuse, before any rollout, a ``--record-inputs`` path that could not be written at the end."""
+def check_writable(path: Path, option: str) -> None:
+    """Refuse, before any rollout, an output file path (given as ``option``) that could not be written at the end."""
     if path.is_dir():
-        raise UserError(f"{path}: is a directory; --record-inputs takes a file path")
+        raise UserError(f"{path}: is a directory, cannot write there ({option} takes a file path)")
     parent = path.parent
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent
