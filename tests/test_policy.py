@@ -59,32 +59,40 @@ def test_the_recipes_act_overrides_only_a_policy_trained_under_another() -> None
 def test_plan_inputs_are_checked_for_shape_and_finiteness() -> None:
     policy = Policy.__new__(Policy)  # the checks need only the shapes, not a network
     policy.obs_steps, policy.obs_dim, policy.dof = 2, 3, 2
-    obs, y0, dy0 = np.zeros((1, 2, 3)), np.zeros((1, 2)), np.zeros((1, 2))
-    policy._check(obs, y0, dy0)
-    # Huge but finite values overflow a sum to Inf; they are still valid inputs.
-    policy._check(np.full((1, 2, 3), 1e308), y0, dy0)
+    obs, y0, dy0 = np.arange(6.0).reshape(1, 2, 3), np.array([[6.0, 7.0]]), np.array([[8.0, 9.0]])
+    # The condition the network reads, flat and in order.
+    np.testing.assert_array_equal(policy._condition(obs, y0, dy0), np.arange(10.0)[None])
+    # Huge values that float32 still holds are valid inputs, however a sum of them goes.
+    policy._condition(np.full((1, 2, 3), 3e38), y0, dy0)
     for name, index in (("observations", 0), ("y0", 1), ("dy0", 2)):
         for bad in (np.nan, np.inf, -np.inf):
             arrays = [obs.copy(), y0.copy(), dy0.copy()]
             arrays[index].flat[-1] = bad
             with pytest.raises(ValueError, match=f"^{name} contain NaN or Inf"):
-                policy._check(*arrays)
+                policy._condition(*arrays)
+        # Finite, but Inf once in float32, the network's precision: refused by name rather than planned as NaN.
+        arrays = [obs.copy(), y0.copy(), dy0.copy()]
+        arrays[index].flat[0] = -1e300
+        with pytest.raises(ValueError, match=rf"^{name} hold values beyond float32's range \(\|x\| > 3.4e\+38\)"):
+            policy._condition(*arrays)
     with pytest.raises(ValueError, match=r"observations must be \[B, 2, 3\], got \[1, 2, 4\]"):
-        policy._check(np.zeros((1, 2, 4)), y0, dy0)
+        policy._condition(np.zeros((1, 2, 4)), y0, dy0)
     with pytest.raises(ValueError, match=r"dy0 must be \[1, 2\], got \[1, 3\]"):
-        policy._check(obs, y0, np.zeros((1, 3)))
+        policy._condition(obs, y0, np.zeros((1, 3)))
 
 
 def test_the_finiteness_check_warns_about_nothing() -> None:
-    """Both infinities in one array (inf - inf in a partial sum) are an error, not a RuntimeWarning first."""
+    """Both infinities in one array, or values that overflow a float32, are an error, not a RuntimeWarning first."""
     policy = Policy.__new__(Policy)
     policy.obs_steps, policy.obs_dim, policy.dof = 2, 4, 2
     obs, y0 = np.zeros((1, 2, 4)), np.zeros((1, 2))
     mixed = np.array([[[np.inf, -np.inf, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]])
-    huge = np.array([[[1e308, -1e308, 1e308, -1e308], [1e308, -1e308, 1e308, -1e308]]])
+    huge = np.array([[[3e38, -3e38, 3e38, -3e38], [3e38, -3e38, 3e38, -3e38]]])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(ValueError, match="observations contain NaN or Inf"):
-            policy._check(mixed, y0, y0)
-        policy._check(huge, y0, y0)  # finite, however the sum goes
-        policy._check(obs, y0, y0)
+            policy._condition(mixed, y0, y0)
+        with pytest.raises(ValueError, match="observations hold values beyond float32's range"):
+            policy._condition(huge * 1e10, y0, y0)
+        policy._condition(huge, y0, y0)  # finite in float32, however the sum goes
+        policy._condition(obs, y0, y0)

@@ -9,8 +9,9 @@ blocks and output LayerNorm) every step of planning is affine at a fixed noise l
 - out: the network's head Linear, the skip combination (``c_skip``/``c_out``, with the decoder's fit where the
   preconditioning asks for one), decoding, and the map back to env units.
 
-So a one-step student's plan is one input GEMV, the core and one output GEMV (:class:`FusedOneStepPlan`), where
-the general path launches some twenty small kernels besides the network's; a teacher's ODE step is a GEMV into
+So a one-step student's plan is one input GEMV (which also gives the plan's part that skips the network), the
+core and one output GEMV (:class:`FusedOneStepPlan`), where the general path launches some twenty small kernels
+besides the network's; a teacher's ODE step is a GEMV into
 the core and one out of it, with everything that depends only on the observation computed once per plan
 (:class:`FusedTeacherPlan`). The ODE arithmetic itself is the general path's (``diffusion.sample_ode``).
 
@@ -192,20 +193,25 @@ class _Probe:
 
 @dataclass
 class FusedOneStepPlan:
-    """``plan(noise, condition)``: ``noise[B, N]`` as the general path draws it, ``condition = [obs, y0, dy0]
-    [B, C]`` in env units (float32) -> ``[params, pos, vel][B, P + 2 T D]`` in env units."""
+    """``plan_flat(z)``: ``z = [noise, obs, y0, dy0][B, N + C]``, the noise as the general path draws it, flat, and
+    the condition in env units (float32) -> ``[params, pos, vel][B, P + 2 T D]`` in env units."""
 
     noise_shape: tuple[int, ...]  # per sample, as the general path draws it: (P,) or (T, D)
-    in_weight: torch.Tensor  # [N + C, W]: z @ in_weight + in_bias is the core's input
-    in_bias: torch.Tensor
+    width: int
+    # [N + C, W + P + 2 T D]: z's two affine images in one GEMV, the core's input and the plan's skip part
+    z_weight: torch.Tensor
+    z_bias: torch.Tensor
     network: PlanningWeights  # the core's weights at this level
-    out_weight: torch.Tensor  # [W + N + C, P + 2 T D]: [core output, z] @ out_weight + out_bias
-    out_bias: torch.Tensor
+    head_weight: torch.Tensor  # [W, P + 2 T D]: the core's output to the plan, added to the skip part
+
+    def plan_flat(self, z: torch.Tensor) -> torch.Tensor:
+        both = torch.addmm(self.z_bias, z, self.z_weight)
+        core = self.network.core(both[:, : self.width])
+        return torch.addmm(both[:, self.width :], core, self.head_weight)
 
     def plan(self, noise: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
-        z = torch.cat([noise.reshape(noise.shape[0], -1), condition], dim=-1)
-        core = self.network.core(torch.addmm(self.in_bias, z, self.in_weight))
-        return torch.addmm(self.out_bias, torch.cat([core, z], dim=-1), self.out_weight)
+        """The same with the noise ``[B, *noise_shape]`` and the condition ``[B, C]`` apart."""
+        return self.plan_flat(torch.cat([noise.reshape(noise.shape[0], -1), condition], dim=-1))
 
 
 def fuse_one_step_student(
@@ -233,13 +239,15 @@ def fuse_one_step_student(
     assert isinstance(net, ResidualMLP) and probe.recorder.c_noise is not None
     in_w, in_b, head_w, head_b = _end_linears(net)
     from_noise, from_condition, from_estimate = out.maps
+    in_weight = torch.cat(net_in.maps[:2]) @ in_w.T
+    skip_weight = torch.cat([from_noise, from_condition])
     return FusedOneStepPlan(
         noise_shape=noise_shape,
-        in_weight=(torch.cat(net_in.maps[:2]) @ in_w.T).float().contiguous(),
-        in_bias=(net_in.const @ in_w.T + in_b).float(),
+        width=int(in_w.shape[0]),
+        z_weight=torch.cat([in_weight, skip_weight], dim=1).float().contiguous(),
+        z_bias=torch.cat([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const]).float(),
         network=_level_weights(net, probe.recorder.c_noise),
-        out_weight=torch.cat([head_w.T @ from_estimate, from_noise, from_condition]).float().contiguous(),
-        out_bias=(head_b @ from_estimate + out.const).float(),
+        head_weight=(head_w.T @ from_estimate).float().contiguous(),
     )
 
 
@@ -257,8 +265,9 @@ class _FusedLevel:
 
 @dataclass
 class FusedTeacherPlan:
-    """``plan(noise, condition)``: unit trajectory noise ``[B, T, D]`` as the general path draws it and
-    ``condition = [obs, y0, dy0][B, C]`` in env units -> ``[params, pos, vel][B, P + 2 T D]`` in env units."""
+    """``plan(noise, condition)`` (or :meth:`plan_flat`): unit trajectory noise ``[B, T, D]`` as the general path
+    draws it and ``condition = [obs, y0, dy0][B, C]`` in env units -> ``[params, pos, vel][B, P + 2 T D]`` in env
+    units."""
 
     noise_shape: tuple[int, ...]  # per sample, as the general path draws it: (T, D)
     sigmas: torch.Tensor  # the sampler's levels, ending at 0
@@ -269,6 +278,11 @@ class FusedTeacherPlan:
     condition_weight: torch.Tensor  # [C, sum of every level's W + Q]: everything the observation decides, at once
     condition_bias: torch.Tensor
     plan_weight: torch.Tensor  # [P, P + 2 T D]: the parameters' part of [params, pos, vel]
+
+    def plan_flat(self, z: torch.Tensor) -> torch.Tensor:
+        """The same from ``z = [noise, condition][B, T D + C]``, as :meth:`FusedOneStepPlan.plan_flat` takes it."""
+        noise_size = math.prod(self.noise_shape)
+        return self.plan(z[:, :noise_size], z[:, noise_size:])
 
     def plan(self, noise: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         batch = noise.shape[0]

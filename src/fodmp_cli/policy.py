@@ -24,6 +24,9 @@ from fodmp_cli.errors import UserError
 if TYPE_CHECKING:
     from fodmp_cli.fused_plan import FusedOneStepPlan, FusedTeacherPlan
 
+# The largest magnitude a float32 holds: plans are computed in float32, so a larger input would become Inf.
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 
 @dataclass
 class Plan:
@@ -192,22 +195,26 @@ class Policy:
     @torch.inference_mode()
     def plan_batch(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``obs[B, T_obs, O]``, ``y0/dy0[B, D]`` in env units -> ``params, pos[B,T,D], vel[B,T,D]``."""
-        self._check(obs, y0, dy0)
-        batch = obs.shape[0]
-        f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+        condition = self._condition(obs, y0, dy0)
+        batch = condition.shape[0]
         if self._fused is not None:
-            # The same noise draw as the general path's, so a seed gives the same plan on either path.
+            # The same noise draw as the general path's, so a seed gives the same plan on either path. One float32
+            # array [noise, condition] in one concatenation: at batch 1 every numpy or torch call around the
+            # network is a sizeable part of a one-step plan.
             noise = torch.randn((batch, *self._fused.noise_shape), generator=self.generator)
-            inputs = np.concatenate([f32(obs).reshape(batch, -1), f32(y0), f32(dy0)], axis=1)
-            out = self._fused.plan(noise, torch.from_numpy(inputs)).numpy()
+            z = np.concatenate([noise.numpy().reshape(batch, -1), condition], axis=1, dtype=np.float32)
+            out = self._fused.plan_flat(torch.from_numpy(z)).numpy()
             num_params, flat = out.shape[1] - 2 * self.pred_steps * self.dof, self.pred_steps * self.dof
+            trajectory = out[:, num_params:].astype(np.float64)  # pos and vel, in one conversion
             shape = (batch, self.pred_steps, self.dof)
-            pos = out[:, num_params : num_params + flat].reshape(shape)
-            vel = out[:, num_params + flat :].reshape(shape)
-            return out[:, :num_params].copy(), pos.astype(np.float64), vel.astype(np.float64)
-        obs_n = torch.from_numpy((f32(obs).reshape(batch, self.obs_steps, -1) - self._obs_offset) / self._obs_scale)
-        y0_n = torch.from_numpy((f32(y0) - self._traj_offset) / self._traj_scale)
-        dy0_n = torch.from_numpy(f32(dy0) / self._traj_scale)
+            return out[:, :num_params], trajectory[:, :flat].reshape(shape), trajectory[:, flat:].reshape(shape)
+        size = self.obs_steps * self.obs_dim
+        f32 = condition.astype(np.float32)
+        obs_n = torch.from_numpy(
+            (f32[:, :size].reshape(batch, self.obs_steps, -1) - self._obs_offset) / self._obs_scale
+        )
+        y0_n = torch.from_numpy((f32[:, size : size + self.dof] - self._traj_offset) / self._traj_scale)
+        dy0_n = torch.from_numpy(f32[:, size + self.dof :] / self._traj_scale)
         params = (
             self.model.plan_params(obs_n, y0_n, dy0_n, self.sampler, self.generator)
             if self.kind == "student"
@@ -241,7 +248,9 @@ class Policy:
             self._sigmas = sampler_sigmas(self.sampler)
         return self._sigmas
 
-    def _check(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> None:
+    def _condition(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> np.ndarray:
+        """The checked ``[obs, y0, dy0][B, C]`` (in their own dtype, flat): ``ValueError`` naming a wrong shape, or
+        the array holding NaN, Inf or a value the float32 network cannot hold."""
         batch = obs.shape[0]
         flat = math.prod(obs.shape[2:]) if obs.ndim >= 3 else -1
         if obs.ndim < 3 or obs.shape[1] != self.obs_steps or flat != self.obs_dim:
@@ -249,12 +258,17 @@ class Policy:
         for name, arr in (("y0", y0), ("dy0", dy0)):
             if arr.shape != (batch, self.dof):
                 raise ValueError(f"{name} must be [{batch}, {self.dof}], got {list(arr.shape)}")
-        # NaN and Inf survive a sum, so one sum per array clears the common case; only a non-finite sum (which an
-        # overflow of huge finite values can also give) pays for the element-wise test that names the culprit.
-        with np.errstate(over="ignore", invalid="ignore"):  # inf - inf in a partial sum is NaN, no warning
+        condition = np.concatenate([obs.reshape(batch, -1), y0, dy0], axis=1)
+        # One reduction clears the common case (NaN compares false, so it fails too); only a failure pays for the
+        # tests that name the culprit.
+        if not np.abs(condition).max(initial=0.0) <= _FLOAT32_MAX:
             for name, arr in (("observations", obs), ("y0", y0), ("dy0", dy0)):
-                if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
+                if not np.isfinite(arr).all():
                     raise ValueError(f"{name} contain NaN or Inf")
+                if arr.size and np.abs(arr).max() > _FLOAT32_MAX:
+                    limit = f"{_FLOAT32_MAX:.3g}"
+                    raise ValueError(f"{name} hold values beyond float32's range (|x| > {limit}), which plans use")
+        return condition
 
 
 @dataclass
