@@ -25,6 +25,7 @@ import torch
 
 from fodmp_cli.evaluate import resolve_policy_path
 from fodmp_cli.policy import Policy
+from fodmp_cli.threads import set_threads
 
 
 def parse_target(text: str) -> tuple[Path, int | None]:
@@ -99,7 +100,7 @@ def main() -> None:
     parser.add_argument("--general", action="store_true", help="also time each fused policy on the general path")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/latency.json"))
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     rows = measure(args.policies, args.plans, args.warmup, args.sequential, general=args.general)
     result = {"rows": rows, "order": "sequential" if args.sequential else "round_robin"}
     if len(rows) >= 2:

@@ -31,6 +31,7 @@ from fodmp_cli.policy import (
     sampler_with_steps,
 )
 from fodmp_cli.reports import override_report_name
+from fodmp_cli.threads import set_threads
 
 WARMUP_PLANS = 5
 
@@ -141,11 +142,9 @@ def _rollouts(
     act_steps: int | None = None,
 ) -> str:
     """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries)."""
-    import torch
-
     if threads is not None:
-        # Batch-1 plans of small networks are fastest, and steadiest under load, on one intra-op thread.
-        torch.set_num_threads(threads)
+        # Batch-1 plans of small networks are fastest, and steadiest under load, on one thread.
+        set_threads(threads)
     warnings.filterwarnings("ignore", category=UserWarning)
     policy = Policy.from_file(Path(policy_path), sampler_steps=sampler_steps, act_steps=act_steps)
     env_meta = policy.meta["env"]

@@ -33,11 +33,13 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from torch import nn
 
 from fodmp_cli.diffusion import sample_ode
 from fodmp_cli.nets.mlp import PlanningWeights, ResidualMLP
+from fodmp_cli.nets.numpy_core import NumpyCore, SharedArrays
 
 if TYPE_CHECKING:
     from fodmp_cli.data.normalizer import Normalizer
@@ -127,6 +129,11 @@ def _end_linears(net: ResidualMLP) -> tuple[torch.Tensor, ...]:
     return tuple(t.detach().double() for t in (net.inp.weight, net.inp.bias, net.head.weight, net.head.bias))
 
 
+def _float32(t: torch.Tensor) -> np.ndarray:
+    """A fused map as the C-contiguous float32 array planning multiplies by."""
+    return np.ascontiguousarray(t.detach().to(torch.float32).numpy())
+
+
 def fusion_refusal(model: Any, kind: str, sampler: Mapping[str, Any]) -> str | None:
     """Why this policy's model cannot plan through a fused plan, or ``None`` where it can (``fuse`` may still find
     a piece that is not affine)."""
@@ -194,24 +201,26 @@ class _Probe:
 @dataclass
 class FusedOneStepPlan:
     """``plan_flat(z)``: ``z = [noise, obs, y0, dy0][B, N + C]``, the noise as the general path draws it, flat, and
-    the condition in env units (float32) -> ``[params, pos, vel][B, P + 2 T D]`` in env units."""
+    the condition in env units (float32 numpy) -> ``[params, pos, vel][B, P + 2 T D]`` in env units."""
 
     noise_shape: tuple[int, ...]  # per sample, as the general path draws it: (P,) or (T, D)
     width: int
     # [N + C, W + P + 2 T D]: z's two affine images in one GEMV, the core's input and the plan's skip part
-    z_weight: torch.Tensor
-    z_bias: torch.Tensor
-    network: PlanningWeights  # the core's weights at this level
-    head_weight: torch.Tensor  # [W, P + 2 T D]: the core's output to the plan, added to the skip part
+    z_weight: np.ndarray
+    z_bias: np.ndarray
+    core: NumpyCore  # the core's weights at this level
+    head_weight: np.ndarray  # [W, P + 2 T D]: the core's output to the plan, added to the skip part
 
-    def plan_flat(self, z: torch.Tensor) -> torch.Tensor:
-        both = torch.addmm(self.z_bias, z, self.z_weight)
-        core = self.network.core(both[:, : self.width])
-        return torch.addmm(both[:, self.width :], core, self.head_weight)
+    def plan_flat(self, z: np.ndarray) -> np.ndarray:
+        both = z @ self.z_weight
+        both += self.z_bias
+        out = self.core(both[:, : self.width]) @ self.head_weight
+        out += both[:, self.width :]
+        return out
 
-    def plan(self, noise: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+    def plan(self, noise: np.ndarray, condition: np.ndarray) -> np.ndarray:
         """The same with the noise ``[B, *noise_shape]`` and the condition ``[B, C]`` apart."""
-        return self.plan_flat(torch.cat([noise.reshape(noise.shape[0], -1), condition], dim=-1))
+        return self.plan_flat(np.concatenate([noise.reshape(noise.shape[0], -1), condition], axis=1))
 
 
 def fuse_one_step_student(
@@ -244,10 +253,10 @@ def fuse_one_step_student(
     return FusedOneStepPlan(
         noise_shape=noise_shape,
         width=int(in_w.shape[0]),
-        z_weight=torch.cat([in_weight, skip_weight], dim=1).float().contiguous(),
-        z_bias=torch.cat([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const]).float(),
-        network=_level_weights(net, probe.recorder.c_noise),
-        head_weight=(head_w.T @ from_estimate).float().contiguous(),
+        z_weight=_float32(torch.cat([in_weight, skip_weight], dim=1)),
+        z_bias=_float32(torch.cat([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const])),
+        core=NumpyCore(_level_weights(net, probe.recorder.c_noise), SharedArrays()),
+        head_weight=_float32(head_w.T @ from_estimate),
     )
 
 
@@ -256,10 +265,10 @@ class _FusedLevel:
     """One ODE level: ``h = x @ x_in + u``; the denoised ``hn @ head_out + x @ x_out + v`` (``x_out`` None where
     the denoised trajectory does not read ``x``); ``u, v`` from the per-plan condition product at ``offset``."""
 
-    x_in: torch.Tensor
-    network: PlanningWeights  # the core's weights at this level
-    head_out: torch.Tensor
-    x_out: torch.Tensor | None
+    x_in: np.ndarray
+    core: NumpyCore  # the core's weights at this level
+    head_out: np.ndarray
+    x_out: np.ndarray | None
     offset: int
 
 
@@ -275,33 +284,36 @@ class FusedTeacherPlan:
     levels: dict[float, _FusedLevel]
     final: _FusedLevel  # at sigmas[-2], answering the plan's parameters
     width: int
-    condition_weight: torch.Tensor  # [C, sum of every level's W + Q]: everything the observation decides, at once
-    condition_bias: torch.Tensor
-    plan_weight: torch.Tensor  # [P, P + 2 T D]: the parameters' part of [params, pos, vel]
+    condition_weight: np.ndarray  # [C, sum of every level's W + Q]: everything the observation decides, at once
+    condition_bias: np.ndarray
+    plan_weight: np.ndarray  # [P, P + 2 T D]: the parameters' part of [params, pos, vel]
 
-    def plan_flat(self, z: torch.Tensor) -> torch.Tensor:
+    def plan_flat(self, z: np.ndarray) -> np.ndarray:
         """The same from ``z = [noise, condition][B, T D + C]``, as :meth:`FusedOneStepPlan.plan_flat` takes it."""
         noise_size = math.prod(self.noise_shape)
         return self.plan(z[:, :noise_size], z[:, noise_size:])
 
-    def plan(self, noise: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+    def plan(self, noise: np.ndarray, condition: np.ndarray) -> np.ndarray:
         batch = noise.shape[0]
-        conditioned = torch.addmm(self.condition_bias, condition, self.condition_weight)
+        conditioned = condition @ self.condition_weight
+        conditioned += self.condition_bias
         width = self.width
 
-        def run(level: _FusedLevel, x: torch.Tensor) -> torch.Tensor:
-            u = conditioned[:, level.offset : level.offset + width]
-            core = level.network.core(torch.addmm(u, x, level.x_in))
-            out_size = level.head_out.shape[1]
-            v = conditioned[:, level.offset + width : level.offset + width + out_size]
-            out = torch.addmm(v, core, level.head_out)
-            return out if level.x_out is None else out.addmm_(x, level.x_out)
+        def run(level: _FusedLevel, x: np.ndarray) -> np.ndarray:
+            h = x @ level.x_in
+            h += conditioned[:, level.offset : level.offset + width]
+            out = level.core(h) @ level.head_out
+            out += conditioned[:, level.offset + width : level.offset + width + out.shape[1]]
+            if level.x_out is not None:
+                out += x @ level.x_out
+            return out
 
         x = noise.reshape(batch, -1) * float(self.sigmas[0])
-        x = sample_ode(lambda xt, s: run(self.levels[s], xt), x, self.sigmas[:-1], self.solver, True)
-        params = run(self.final, x)
-        rest = conditioned[:, -self.plan_weight.shape[1] :]
-        return torch.addmm(rest, params, self.plan_weight)
+        # sample_ode's scalar-level arithmetic is plain operators, which numpy arrays run as tensors do.
+        x = sample_ode(lambda xt, s: run(self.levels[s], xt), x, self.sigmas[:-1], self.solver, True)  # type: ignore[arg-type, return-value]
+        out = run(self.final, x) @ self.plan_weight
+        out += conditioned[:, -self.plan_weight.shape[1] :]
+        return out
 
 
 def fuse_teacher(
@@ -333,6 +345,7 @@ def fuse_teacher(
         return fn
 
     weights, biases, offset = [], [], 0
+    arrays = SharedArrays()  # every level's core reads the network's one set of Linear weights
 
     def fused_level(sigma: float, final: bool) -> _FusedLevel:
         nonlocal offset
@@ -344,10 +357,10 @@ def fuse_teacher(
         biases.extend([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const])
         reads_x = bool(from_x.abs().max() > 0)
         level = _FusedLevel(
-            x_in=(net_in.maps[0] @ in_w.T).float().contiguous(),
-            network=_level_weights(net, probe.recorder.c_noise),  # type: ignore[arg-type]
-            head_out=(head_w.T @ from_estimate).float().contiguous(),
-            x_out=from_x.float().contiguous() if reads_x else None,
+            x_in=_float32(net_in.maps[0] @ in_w.T),
+            core=NumpyCore(_level_weights(net, probe.recorder.c_noise), arrays),  # type: ignore[arg-type]
+            head_out=_float32(head_w.T @ from_estimate),
+            x_out=_float32(from_x) if reads_x else None,
             offset=offset,
         )
         offset += net.inp.weight.shape[0] + from_estimate.shape[1]
@@ -372,9 +385,9 @@ def fuse_teacher(
         levels=fused,
         final=final,
         width=int(net.inp.weight.shape[0]),
-        condition_weight=torch.cat(weights, dim=1).float().contiguous(),
-        condition_bias=torch.cat(biases).float(),
-        plan_weight=plan.maps[0].float().contiguous(),
+        condition_weight=_float32(torch.cat(weights, dim=1)),
+        condition_bias=_float32(torch.cat(biases)),
+        plan_weight=_float32(plan.maps[0]),
     )
 
 

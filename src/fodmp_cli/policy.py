@@ -203,7 +203,7 @@ class Policy:
             # network is a sizeable part of a one-step plan.
             noise = torch.randn((batch, *self._fused.noise_shape), generator=self.generator)
             z = np.concatenate([noise.numpy().reshape(batch, -1), condition], axis=1, dtype=np.float32)
-            out = self._fused.plan_flat(torch.from_numpy(z)).numpy()
+            out = self._fused.plan_flat(z)
             num_params, flat = out.shape[1] - 2 * self.pred_steps * self.dof, self.pred_steps * self.dof
             trajectory = out[:, num_params:].astype(np.float64)  # pos and vel, in one conversion
             shape = (batch, self.pred_steps, self.dof)

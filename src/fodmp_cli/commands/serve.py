@@ -56,7 +56,8 @@ def serve_command(
     tls_mutual: TlsMutualFlag = False,
     seed: Annotated[int, typer.Option("--seed", min=0, help="noise stream for requests that carry no seed")] = 0,
     threads: Annotated[
-        int, typer.Option("--threads", min=1, help="torch intra-op threads (1 is fastest at batch 1)")
+        int,
+        typer.Option("--threads", min=1, help="planning threads, torch's and BLAS's (1 is fastest at batch 1)"),
     ] = 1,
     max_request_bytes: Annotated[
         int, typer.Option("--max-request-bytes", min=64, help="larger requests are refused (too_large)")
@@ -69,8 +70,6 @@ def serve_command(
 
     Runs until SIGINT or SIGTERM, then undeclares everything, closes the session and prints what it served.
     """
-    import torch
-
     from fodmp_cli.artifacts import file_sha256
     from fodmp_cli.cli import emit
     from fodmp_cli.evaluate import resolve_policy_path
@@ -84,6 +83,7 @@ def serve_command(
         build_config,
         tls_from_flags,
     )
+    from fodmp_cli.threads import set_threads
 
     require_zenoh(zenoh_flag)
     tls = tls_from_flags(tls_root_ca, tls_cert, tls_key, tls_mutual)
@@ -95,7 +95,7 @@ def serve_command(
         endpoints = (DEFAULT_TLS_LISTEN if tls else DEFAULT_LISTEN,)
     settings = ZenohSettings(mode, endpoints, tuple(connect or ()), tls, zenoh_config)
     build_config(settings, "server")  # every flag problem surfaces before the model is loaded
-    torch.set_num_threads(threads)
+    set_threads(threads)
     path = resolve_policy_path(model)
     policy = Policy.from_file(path, seed=seed)
     say = (lambda line: None) if quiet else (lambda line: typer.echo(line, err=True))

@@ -54,9 +54,9 @@ def _worker_main(conn: multiprocessing.connection.Connection, env_name: str, thr
     """A collect worker: answers ``configure``, ``attempt`` and ``stop`` messages until stopped."""
     # Ctrl-C reaches the whole process group; the parent decides what happens and closes the workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    import torch  # already imported through fodmp_cli.api; only its thread count is set here
+    from fodmp_cli.threads import set_threads  # torch is already imported through fodmp_cli.api
 
-    torch.set_num_threads(threads)
+    set_threads(threads)
     runner: EpisodeRunner | None = None
     try:
         while True:

@@ -1,0 +1,68 @@
+"""The numpy planning core computes torch's core, shares the network's weights across levels, and sets threads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from threadpoolctl import threadpool_info
+
+from fodmp_cli.nets import NetShapes, build_network
+from fodmp_cli.nets.numpy_core import NumpyCore, SharedArrays
+from fodmp_cli.threads import set_threads
+
+SHAPES = NetShapes(pred_steps=6, dof=3, obs_steps=2, obs_dim=5, num_params=20)
+
+
+def trained_looking_mlp(width: int = 64, depth: int = 3) -> torch.nn.Module:
+    """An MLP whose FiLM, LayerNorm and bias weights are not at their (zero or one) initial values."""
+    torch.manual_seed(0)
+    net = build_network("mlp", SHAPES, width=width, depth=depth, sigma_embedding=16, dropout=0.0).eval()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    return net
+
+
+@pytest.mark.parametrize("batch", [1, 5])
+@pytest.mark.parametrize("level", [0.002, 1.3, 80.0])
+def test_the_numpy_core_is_torchs_core(batch: int, level: float) -> None:
+    net = trained_looking_mlp()
+    weights = net.noise_conditioning(torch.tensor([level]))
+    h = torch.randn(batch, 64) * 3 + 1  # the core's input is not normalized yet: an offset and a scale
+    with torch.inference_mode():
+        want = weights.core(h).numpy()
+    h_numpy = h.numpy().copy()
+    got = NumpyCore(weights, SharedArrays())(h_numpy)
+    assert got.dtype == np.float32 and got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(h_numpy, h.numpy())  # the caller's input is not written
+    # It is the network, not a constant: another input gives another output (not a uniform shift, which the
+    # LayerNorms cancel).
+    moved = h_numpy + np.linspace(0, 1, 64, dtype=np.float32)
+    assert np.abs(NumpyCore(weights, SharedArrays())(moved) - got).max() > 1e-3
+
+
+def test_levels_share_the_networks_weights_and_keep_their_own_norms() -> None:
+    net = trained_looking_mlp()
+    arrays = SharedArrays()
+    low, high = (NumpyCore(net.noise_conditioning(torch.tensor([s])), arrays) for s in (0.01, 10.0))
+    for (ln_low, _, w1_low, _, w2_low, _), (ln_high, _, w1_high, _, w2_high, _) in zip(
+        low.blocks, high.blocks, strict=True
+    ):
+        assert w1_low is w1_high and w2_low is w2_high  # one copy of the Linears for every level
+        assert not np.array_equal(ln_low, ln_high)  # the FiLM folded into each level's LayerNorm
+    # Stored transposed, as x @ w runs: the first block's first Linear.
+    np.testing.assert_array_equal(low.blocks[0][2], net.blocks[0].ff[0].weight.detach().numpy().T)
+
+
+def test_set_threads_sets_torchs_and_the_blas_threads() -> None:
+    before = torch.get_num_threads()
+    blas = [info for info in threadpool_info() if info["user_api"] == "blas"]
+    assert blas, "numpy's BLAS is not visible to threadpoolctl: set_threads could not limit it"
+    try:
+        set_threads(1)
+        assert torch.get_num_threads() == 1
+        assert all(info["num_threads"] == 1 for info in threadpool_info() if info["user_api"] == "blas")
+    finally:
+        set_threads(before)
