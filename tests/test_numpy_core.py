@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 from threadpoolctl import threadpool_info
 
+from fodmp_cli.errors import UserError
 from fodmp_cli.nets import NetShapes, build_network
 from fodmp_cli.nets.numpy_core import NumpyCore, SharedArrays
 from fodmp_cli.threads import set_threads
@@ -66,3 +69,14 @@ def test_set_threads_sets_torchs_and_the_blas_threads() -> None:
         assert all(info["num_threads"] == 1 for info in threadpool_info() if info["user_api"] == "blas")
     finally:
         set_threads(before)
+
+
+def test_eval_rollouts_set_both_thread_pools(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """``fodmp eval``'s rollout worker sets its threads through set_threads (torch's and the BLAS's), first."""
+    from fodmp_cli import evaluate
+
+    calls: list[int] = []
+    monkeypatch.setattr(evaluate, "set_threads", calls.append)
+    with pytest.raises(UserError):  # no policy file: the worker stops at loading it, after setting its threads
+        evaluate._rollouts(str(tmp_path / "missing.safetensors"), [0], None, 1)
+    assert calls == [1]

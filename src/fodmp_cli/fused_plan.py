@@ -21,8 +21,10 @@ where real inputs lie (the normalizer's range). A model whose pieces are not aff
 say), that calls its network other than once per step, or that the probe cannot run, is refused and plans through
 the general path, as does any network but the residual MLP.
 
-The maps fold the weights as they were when built (the core's Linears are the network's own tensors): a
-:class:`~fodmp_cli.policy.Policy` builds them from its file's weights and never changes them.
+Built plans run in numpy, the core too (``nets/numpy_core.py``: at batch 1, after a simulator step, a torch call's
+dispatch costs more than its arithmetic). They hold float32 copies of the weights as they were when built (one
+copy of the network's Linears, shared by a teacher's levels): a :class:`~fodmp_cli.policy.Policy` builds them
+from its file's weights and never changes them.
 """
 
 from __future__ import annotations
