@@ -5,9 +5,11 @@
 #   fodmp run recipes/metaworld-reach-w384.yaml
 # Made from scratch by `fodmp run` (2026-12-15): 96.0% on the 200 held-out seeds against the re-made MPD's 98.5%
 # (-2.5 points, p = 0.23), 93.0% against 96.0% on seeds 1100000-1100199 (-3.0), and 15.4x faster per plan than MPD
-# warm (0.38 against 5.76 ms, fused, quiet machine), 10.6x with the two taking turns, 11.5x in the eval loop. At 256
-# wide reach's student reads 66.5%: distillation damages its starting point there (README, "Narrow students on every
-# task"; benchmarks/results/narrow-students-recipe.json, reach-narrow-students.json).
+# warm (0.38 against 5.76 ms, fused, quiet machine), 10.6x with the two taking turns, 11.5x in the eval loop (9.6x on
+# another day; 11.6x with the numpy planner, 0.32-0.35 against 3.73-3.85 ms). Re-evaluated with the numpy planner:
+# 95.5% against 98.0% held out, 91.5% against 97.0% fresh (-5.5; float32 rounding moved 9 of the 200 fresh seeds).
+# At 256 wide reach's student reads 66.5%: distillation damages its starting point there (README, "Narrow students
+# on every task"; benchmarks/results/narrow-students-recipe.json, reach-narrow-students.json).
 extends: metaworld-reach.yaml
 distill:
   run_dir: runs/{name}/student-w384
