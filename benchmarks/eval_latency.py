@@ -20,6 +20,7 @@ import statistics
 from pathlib import Path
 
 import torch
+from threadpoolctl import threadpool_info
 
 from fodmp_cli.errors import UserError
 from fodmp_cli.evaluate import check_writable, evaluate, resolve_policy_path
@@ -52,6 +53,8 @@ def measure(policies: list[str], episodes: int, seed: int, repeats: int) -> dict
         "episodes": episodes,
         "seed": seed,
         "threads": torch.get_num_threads(),  # as the rollouts left it: fodmp eval plans on one thread
+        # The fused plans' GEMVs run on numpy's BLAS, whose threads the rollouts set too (fodmp_cli/threads.py).
+        "blas_threads": sorted({info["num_threads"] for info in threadpool_info() if info["user_api"] == "blas"}),
         "rounds": rounds,
         "speedup_p50_first_over_others": ratios,
         # Per other policy, over the rounds: the median ratio (a single round can catch the machine mid-drift).

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from threadpoolctl import threadpool_info
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from fodmp_cli.errors import UserError
 from fodmp_cli.nets import NetShapes, build_network
@@ -57,18 +57,27 @@ def test_levels_share_the_networks_weights_and_keep_their_own_norms() -> None:
         assert not np.array_equal(ln_low, ln_high)  # the FiLM folded into each level's LayerNorm
     # Stored transposed, as x @ w runs: the first block's first Linear.
     np.testing.assert_array_equal(low.blocks[0][2], net.blocks[0].ff[0].weight.detach().numpy().T)
+    # Copies, every one: a later change to the network's weights in place leaves a built core as it was.
+    h = np.linspace(-1, 1, 64, dtype=np.float32)[None]
+    before = low(h)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(1.5).add_(0.1)
+    np.testing.assert_array_equal(low(h), before)
 
 
 def test_set_threads_sets_torchs_and_the_blas_threads() -> None:
-    before = torch.get_num_threads()
+    torch_before = torch.get_num_threads()
     blas = [info for info in threadpool_info() if info["user_api"] == "blas"]
     assert blas, "numpy's BLAS is not visible to threadpoolctl: set_threads could not limit it"
     try:
-        set_threads(1)
-        assert torch.get_num_threads() == 1
-        assert all(info["num_threads"] == 1 for info in threadpool_info() if info["user_api"] == "blas")
-    finally:
-        set_threads(before)
+        for threads in (1, 2):
+            set_threads(threads)
+            assert torch.get_num_threads() == threads
+            assert all(info["num_threads"] == threads for info in threadpool_info() if info["user_api"] == "blas")
+    finally:  # each library's own count back, so that later tests run as they would alone
+        torch.set_num_threads(torch_before)
+        threadpool_limits({info["prefix"]: info["num_threads"] for info in blas})
 
 
 def test_eval_rollouts_set_both_thread_pools(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:

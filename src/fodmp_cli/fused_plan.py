@@ -1,7 +1,7 @@
-"""Plans as affine maps around the network's residual core: fewer kernels at batch 1, the same plan.
+"""Plans as affine maps around the network's residual core: fewer calls at batch 1, the same plan.
 
-At batch 1 a plan's time is as much kernel launches as flops. Around the residual MLP's nonlinear core (its
-blocks and output LayerNorm) every step of planning is affine at a fixed noise level:
+At batch 1 a plan's time is as much the overhead of each call as flops. Around the residual MLP's nonlinear core
+(its blocks and output LayerNorm) every step of planning is affine at a fixed noise level:
 
 - in: normalizing obs/y0/dy0, the trajectory the network reads (a student's decoded noise parameters, or scaled
   trajectory noise; a teacher's noisy trajectory), the preconditioning ``c_in``, the concatenation, and the
@@ -10,10 +10,10 @@ blocks and output LayerNorm) every step of planning is affine at a fixed noise l
   preconditioning asks for one), decoding, and the map back to env units.
 
 So a one-step student's plan is one input GEMV (which also gives the plan's part that skips the network), the
-core and one output GEMV (:class:`FusedOneStepPlan`), where the general path launches some twenty small kernels
-besides the network's; a teacher's ODE step is a GEMV into
-the core and one out of it, with everything that depends only on the observation computed once per plan
-(:class:`FusedTeacherPlan`). The ODE arithmetic itself is the general path's (``diffusion.sample_ode``).
+core and one output GEMV (:class:`FusedOneStepPlan`), where the general path makes some twenty small calls besides
+the network's; a teacher's ODE step is a GEMV into the core and one out of it, with everything that depends only on
+the observation computed once per plan (:class:`FusedTeacherPlan`). The ODE arithmetic itself is the general
+path's (``diffusion.sample_ode``).
 
 The maps are not re-derived by hand: they are read off the model's own code, run in float64 with the network
 replaced by a recorder, by probing with unit vectors, then checked for affinity on random inputs, around zero and
@@ -119,8 +119,8 @@ def _probe_affine(fn: Callable[[list[torch.Tensor]], list[torch.Tensor]], inputs
 
 
 def _level_weights(net: ResidualMLP, c_noise: torch.Tensor) -> PlanningWeights:
-    """The network's planning weights at one level (its FiLM folded in; the Linears' weights are the network's own,
-    shared by every level)."""
+    """The network's planning weights at one level (its FiLM folded in; the Linears' weights are the network's own
+    tensors, shared by every level, which :class:`SharedArrays` then copies once)."""
     with torch.inference_mode():
         return net.noise_conditioning(c_noise[:1].float())
 
@@ -219,10 +219,6 @@ class FusedOneStepPlan:
         out = self.core(both[:, : self.width]) @ self.head_weight
         out += both[:, self.width :]
         return out
-
-    def plan(self, noise: np.ndarray, condition: np.ndarray) -> np.ndarray:
-        """The same with the noise ``[B, *noise_shape]`` and the condition ``[B, C]`` apart."""
-        return self.plan_flat(np.concatenate([noise.reshape(noise.shape[0], -1), condition], axis=1))
 
 
 def fuse_one_step_student(

@@ -108,7 +108,7 @@ class Policy:
     ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`); ``act_steps``
     the file's ``horizon.act``, how many steps of each plan a controller executes before it replans (see
     :func:`act_steps_for`). Residual-MLP policies (one-step students, teachers) plan through their fused form
-    (``fused_plan.py``: the same plan, to float32 rounding, in fewer kernels) unless ``fused`` is false;
+    (``fused_plan.py``: the same plan, to float32 rounding, in fewer calls, in numpy) unless ``fused`` is false;
     :attr:`planner` says which path plans.
     """
 
@@ -198,9 +198,10 @@ class Policy:
         condition = self._condition(obs, y0, dy0)
         batch = condition.shape[0]
         if self._fused is not None:
-            # The same noise draw as the general path's, so a seed gives the same plan on either path. One float32
-            # array [noise, condition] in one concatenation: at batch 1 every numpy or torch call around the
-            # network is a sizeable part of a one-step plan.
+            # The same noise draw as the general path's, so a seed gives the same plan on either path. The plan
+            # reads one float32 array [noise, condition]: at batch 1 every call around the network is a sizeable
+            # part of a one-step plan. What it returns are views of one fresh array (params, and pos/vel of one
+            # float64 conversion): nothing the policy keeps.
             noise = torch.randn((batch, *self._fused.noise_shape), generator=self.generator)
             z = np.concatenate([noise.numpy().reshape(batch, -1), condition], axis=1, dtype=np.float32)
             out = self._fused.plan_flat(z)

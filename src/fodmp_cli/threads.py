@@ -7,6 +7,7 @@ per core unless told otherwise; a process told to plan on one thread (``fodmp ev
 
 from __future__ import annotations
 
+import numpy  # noqa: F401  (loaded before limiting: threadpoolctl sets the BLAS libraries already loaded)
 import torch
 from threadpoolctl import threadpool_limits
 

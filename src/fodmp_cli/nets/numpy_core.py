@@ -2,11 +2,11 @@
 
 Why numpy and not torch: at batch 1 the core is a chain of some sixteen small calls (per block a LayerNorm, two
 GEMVs, a GELU and an add), and in a closed loop each plan starts after a simulator step has pushed the caches
-out. There a torch call costs several microseconds of dispatch before any arithmetic (an add of 384 numbers:
-6.4 us after an 8 MB buffer was written, 0.9 us warm; numpy's: 1.7 and 0.4 us), while the GEMVs themselves run
-as fast in numpy's BLAS as in torch's. In MetaWorld's eval loop this took the 384-wide peg and reach students'
-plans from 0.44-0.45 to 0.32-0.35 ms and MPD's from 4.2-4.6 to 3.7-3.8 ms (``benchmarks/eval_latency.py``;
-README, "Planning in numpy").
+out. There a torch call costs several microseconds of dispatch before any arithmetic (in a probe, an add of 384
+numbers: 6.4 us after an 8 MB buffer was written, 0.9 us warm; numpy's: 1.7 and 0.4 us), while the GEMVs
+themselves run at least as fast in numpy's BLAS as in torch's. In MetaWorld's eval loop this took the 384-wide
+peg and reach students' plans from 0.44-0.45 to 0.32-0.35 ms and MPD's from 4.2-4.6 to 3.7-3.8 ms
+(``benchmarks/eval_latency.py``; README, "Planning in numpy").
 
 The arithmetic is torch's, in float32: LayerNorm over the last axis with the biased variance and ``eps`` inside
 the root, the exact (erf) GELU, residual adds. Plans agree with torch's to float32 rounding
@@ -38,8 +38,11 @@ class SharedArrays:
         key = (id(tensor), transpose)
         if key not in self._arrays:
             array = tensor.detach().to(torch.float32).numpy()
-            # The tensor is kept with its copy so that its id cannot be reused by another tensor meanwhile.
-            self._arrays[key] = (tensor, np.ascontiguousarray(array.T if transpose else array))
+            # A copy always (numpy() of a float32 tensor is a view of it): the plan keeps the weights as they were
+            # when built, whatever later happens to the tensor. The tensor is kept with its copy so that its id
+            # cannot be reused by another tensor meanwhile.
+            copy = np.array(array.T if transpose else array, dtype=np.float32, order="C", copy=True)
+            self._arrays[key] = (tensor, copy)
         return self._arrays[key][1]
 
 
