@@ -41,7 +41,7 @@ from torch import nn
 
 from fodmp_cli.diffusion import sample_ode
 from fodmp_cli.nets.mlp import PlanningWeights, ResidualMLP
-from fodmp_cli.nets.numpy_core import NumpyCore, SharedArrays
+from fodmp_cli.nets.numpy_core import NumpyCore, SharedArrays, float32_copy
 
 if TYPE_CHECKING:
     from fodmp_cli.data.normalizer import Normalizer
@@ -129,11 +129,6 @@ def _end_linears(net: ResidualMLP) -> tuple[torch.Tensor, ...]:
     """The input and head Linears, which the fused maps fold in: ``(in_weight, in_bias, head_weight, head_bias)``,
     float64."""
     return tuple(t.detach().double() for t in (net.inp.weight, net.inp.bias, net.head.weight, net.head.bias))
-
-
-def _float32(t: torch.Tensor) -> np.ndarray:
-    """A fused map as the C-contiguous float32 array planning multiplies by."""
-    return np.ascontiguousarray(t.detach().to(torch.float32).numpy())
 
 
 def fusion_refusal(model: Any, kind: str, sampler: Mapping[str, Any]) -> str | None:
@@ -251,10 +246,10 @@ def fuse_one_step_student(
     return FusedOneStepPlan(
         noise_shape=noise_shape,
         width=int(in_w.shape[0]),
-        z_weight=_float32(torch.cat([in_weight, skip_weight], dim=1)),
-        z_bias=_float32(torch.cat([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const])),
+        z_weight=float32_copy(torch.cat([in_weight, skip_weight], dim=1)),
+        z_bias=float32_copy(torch.cat([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const])),
         core=NumpyCore(_level_weights(net, probe.recorder.c_noise), SharedArrays()),
-        head_weight=_float32(head_w.T @ from_estimate),
+        head_weight=float32_copy(head_w.T @ from_estimate),
     )
 
 
@@ -355,10 +350,10 @@ def fuse_teacher(
         biases.extend([net_in.const @ in_w.T + in_b, head_b @ from_estimate + out.const])
         reads_x = bool(from_x.abs().max() > 0)
         level = _FusedLevel(
-            x_in=_float32(net_in.maps[0] @ in_w.T),
+            x_in=float32_copy(net_in.maps[0] @ in_w.T),
             core=NumpyCore(_level_weights(net, probe.recorder.c_noise), arrays),  # type: ignore[arg-type]
-            head_out=_float32(head_w.T @ from_estimate),
-            x_out=_float32(from_x) if reads_x else None,
+            head_out=float32_copy(head_w.T @ from_estimate),
+            x_out=float32_copy(from_x) if reads_x else None,
             offset=offset,
         )
         offset += net.inp.weight.shape[0] + from_estimate.shape[1]
@@ -383,9 +378,9 @@ def fuse_teacher(
         levels=fused,
         final=final,
         width=int(net.inp.weight.shape[0]),
-        condition_weight=_float32(torch.cat(weights, dim=1)),
-        condition_bias=_float32(torch.cat(biases)),
-        plan_weight=_float32(plan.maps[0]),
+        condition_weight=float32_copy(torch.cat(weights, dim=1)),
+        condition_bias=float32_copy(torch.cat(biases)),
+        plan_weight=float32_copy(plan.maps[0]),
     )
 
 

@@ -25,6 +25,14 @@ from fodmp_cli.nets.mlp import PlanningWeights
 _SQRT_HALF = np.float32(np.sqrt(0.5))
 
 
+def float32_copy(tensor: torch.Tensor, transpose: bool = False) -> np.ndarray:
+    """``tensor`` as a C-contiguous float32 array of its own, transposed where asked. A copy always (``numpy()`` of
+    a float32 tensor is a view of it): a plan keeps the numbers as they were when built, whatever later happens to
+    the tensor."""
+    array = tensor.detach().to(torch.float32).numpy()
+    return np.array(array.T if transpose else array, dtype=np.float32, order="C", copy=True)
+
+
 class SharedArrays:
     """float32 numpy copies of torch tensors, one per tensor: a teacher's noise levels share the network's Linear
     weights, and so share their copies (ten copies of a 6 MB network would each be streamed from memory)."""
@@ -33,16 +41,12 @@ class SharedArrays:
         self._arrays: dict[tuple[int, bool], tuple[torch.Tensor, np.ndarray]] = {}
 
     def __call__(self, tensor: torch.Tensor, transpose: bool = False) -> np.ndarray:
-        """``tensor`` as a C-contiguous float32 array, transposed where asked (``x @ w.T`` with ``w`` stored
-        transposed is the fastest GEMV numpy's BLAS runs at batch 1)."""
+        """:func:`float32_copy` of ``tensor``, made once (``x @ w.T`` with ``w`` stored transposed is the fastest
+        GEMV numpy's BLAS runs at batch 1)."""
         key = (id(tensor), transpose)
         if key not in self._arrays:
-            array = tensor.detach().to(torch.float32).numpy()
-            # A copy always (numpy() of a float32 tensor is a view of it): the plan keeps the weights as they were
-            # when built, whatever later happens to the tensor. The tensor is kept with its copy so that its id
-            # cannot be reused by another tensor meanwhile.
-            copy = np.array(array.T if transpose else array, dtype=np.float32, order="C", copy=True)
-            self._arrays[key] = (tensor, copy)
+            # The tensor is kept with its copy so that its id cannot be reused by another tensor meanwhile.
+            self._arrays[key] = (tensor, float32_copy(tensor, transpose))
         return self._arrays[key][1]
 
 
