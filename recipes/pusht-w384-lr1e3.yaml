@@ -10,6 +10,9 @@
 # (benchmarks/results/paired-pusht-w384-lr1e3-{300,val300}.json.)
 # A second run under seed 1 (same starting point) read 85.0% held out (-4.7) and 90.0% fresh (-3.0): within 5 points
 # on both again, by 0.3 held out (paired-pusht-w384-lr1e3-seed1-{300,val300}.json; README, "Narrow students").
+# `fodmp run recipes/pusht-w384-lr1e3.yaml` (2026-12-15, beside pusht-w384.yaml's data and teachers) re-made the
+# student bit for bit: the same weights as the run above. Re-evaluated with the numpy planner: 88.7% against MPD's
+# 90.0% held out (-1.3) and 88.7% against 93.7% fresh (-5.0, on the line; paired-pusht-w384-lr1e3-numpy-*.json).
 extends: pusht-w384.yaml
 distill:
   run_dir: runs/{name}/student-w384-lr1e3

@@ -353,11 +353,14 @@ def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
     assert [s["status"] for s in first["stages"].values()] == ["ran", "ran", "ran"]
     assert set(first["eval"]) == {"teacher", "student"}
     assert first["eval"]["student"]["network_calls_per_plan"] == 1
+    assert first["eval_reused"] == []  # both timed in this run
     second = cli_json(capsys, "run", RECIPE)
     assert [s["status"] for s in second["stages"].values()] == ["skipped", "skipped", "skipped"]
-    # A changed distill section re-runs distill only.
+    assert second["eval_reused"] == ["teacher", "student"]
+    # A changed distill section re-runs distill only, and the student's eval: the teacher's timing is an old one.
     third = cli_json(capsys, "run", RECIPE, "--set", "distill.steps=20")
     assert [s["status"] for s in third["stages"].values()] == ["skipped", "skipped", "ran"]
+    assert third["eval_reused"] == ["teacher"]
     # An interrupted stage (stamp written, not complete) with unchanged inputs resumes.
     stamp = _stamp_path(Path("runs/metaworld-reach-tiny/student"))
     data = json.loads(stamp.read_text())
@@ -380,7 +383,9 @@ def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
     assert {rep["act_steps"] for rep in sixth["eval"].values()} == {8}
     capsys.readouterr()
     assert main(["run", RECIPE, "--set", "distill.steps=20", "--quiet"]) == 0  # all up to date: the text summary
-    assert capsys.readouterr().out.count("(1 calls, 8 steps of each plan executed)") == 1
+    text = capsys.readouterr().out
+    assert text.count("(1 calls, 8 steps of each plan executed)") == 1
+    assert "both evals reused from earlier runs" in text
 
 
 def test_run_records_the_teachers_rollouts_for_the_endpoint_term(

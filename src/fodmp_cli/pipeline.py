@@ -326,7 +326,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         aliases=aliases["distill"],
     )
     record("distill", result, how)
-    evals = {}
+    evals, reused = {}, []
     eval_digest = recipe.section_digest(EVAL_SECTIONS)
     for label, run_dir, upstream in (("teacher", teacher_dir, "train-teacher"), ("student", student_dir, "distill")):
         eval_path = run_dir / "eval.json"
@@ -336,6 +336,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         if previous is not None and previous.get("stage_key") == stamp_key:
             _log(f"eval {label}: up to date ({eval_path})", quiet)
             evals[label] = previous
+            reused.append(label)
             continue
         _log(f"eval {label}: running -> {eval_path}", quiet)
         rep = evaluate(
@@ -369,6 +370,9 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         for label, rep in evals.items()
     }
     report["speedup_p50"] = evals["teacher"]["latency_ms"]["p50"] / max(evals["student"]["latency_ms"]["p50"], 1e-9)
+    # An up-to-date eval's plan times were taken when it ran, perhaps on another day, under another load or another
+    # fodmp's planner, so a ratio to a fresh one compares loosely; the summary says which were reused.
+    report["eval_reused"] = reused
     return report
 
 

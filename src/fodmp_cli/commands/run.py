@@ -30,7 +30,15 @@ def run_command(
             f"score {ev['mean_score']:.3f}, plan p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms "
             f"({ev['network_calls_per_plan']} calls, {ev['act_steps']} steps of each plan executed)"
         )
-    lines.append(f"  student plans {report['speedup_p50']:.1f}x faster than the teacher (p50)")
+    timing = "p50"
+    if report["eval_reused"]:
+        reused = report["eval_reused"]
+        which = "both evals" if len(reused) == 2 else f"the {reused[0]}'s eval"
+        timing += (
+            f"; {which} reused from earlier runs, so the two timings may come from different times and loads:"
+            " `fodmp eval` both back to back to compare them"
+        )
+    lines.append(f"  student plans {report['speedup_p50']:.1f}x faster than the teacher ({timing})")
     emit(report, as_json, "\n".join(lines))
 
 
