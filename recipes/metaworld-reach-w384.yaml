@@ -8,6 +8,8 @@
 # warm (0.38 against 5.76 ms, fused, quiet machine), 10.6x with the two taking turns, 11.5x in the eval loop (9.6x on
 # another day; 11.6x with the numpy planner, 0.32-0.35 against 3.73-3.85 ms). Re-evaluated with the numpy planner:
 # 95.5% against 98.0% held out, 91.5% against 97.0% fresh (-5.5; float32 rounding moved 9 of the 200 fresh seeds).
+# A second distill under seed 1 (same starting point): 95.0% held out (-3.0), 92.5% fresh (-4.5)
+# (benchmarks/results/paired-reach-w384-seed1-numpy-{200,val200}.json).
 # At 256 wide reach's student reads 66.5%: distillation damages its starting point there (README, "Narrow students
 # on every task"; benchmarks/results/narrow-students-recipe.json, reach-narrow-students.json).
 extends: metaworld-reach.yaml
