@@ -30,12 +30,15 @@ def run_command(
             f"score {ev['mean_score']:.3f}, plan p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms "
             f"({ev['network_calls_per_plan']} calls, {ev['act_steps']} steps of each plan executed)"
         )
-    timing = "p50"
-    if report["eval_reused"]:
-        reused = report["eval_reused"]
-        which = "both evals" if len(reused) == 2 else f"the {reused[0]}'s eval"
+    timing, reused = "p50", report["eval_reused"]
+    if reused:
+        which = (
+            "both evals reused from earlier runs"
+            if len(reused) == 2
+            else f"the {reused[0]}'s eval reused from an earlier run"
+        )
         timing += (
-            f"; {which} reused from earlier runs, so the two timings may come from different times and loads:"
+            f"; {which}, so the two timings may come from different times and loads:"
             " `fodmp eval` both back to back to compare them"
         )
     lines.append(f"  student plans {report['speedup_p50']:.1f}x faster than the teacher ({timing})")
