@@ -4,7 +4,7 @@ Each policy is rolled out on the same seeds, one policy at a time on one thread 
 and the policies take turns over ``--repeats`` rounds, so a slow stretch of the machine lands in one round rather
 than on one policy; drift within a round is not shared (compare the rounds). Unlike ``latency.py`` the
 simulator runs between plans: each plan starts with whatever the env's step left in the caches. That is where a
-student whose planning weights outgrow a core's L2 likely loses against one whose weights fit (README, "Narrow
+student whose planning weights outgrow a core's L2 likely loses against one whose weights fit (docs/results.md, "Narrow
 students on every task").
 Nothing is written into the run directories (the reports go to ``--out`` only).
 

@@ -5,7 +5,7 @@
 #   fodmp run recipes/metaworld-assembly-w256.yaml
 # Made from scratch by `fodmp run` with these sections (2026-12-15): 100% on the 200 held-out seeds, as the re-
 # made MPD (100%), and 21.8x faster per plan than MPD warm (0.25 against 5.42 ms, fused, quiet machine), 15.0x
-# with the two taking turns, 12.9x in the eval loop (two evals sharing the machine) (README, Latency, "A smaller
+# with the two taking turns, 12.9x in the eval loop (two evals sharing the machine) (docs/results.md, "A smaller
 # student"; benchmarks/results/narrow-students-recipe.json).
 extends: metaworld-assembly.yaml
 distill:

@@ -6,7 +6,7 @@
 #   fodmp run recipes/metaworld-button-press-w256.yaml
 # Made from scratch by `fodmp run` with these sections (2026-12-15): 100% on the 200 held-out seeds, as the re-
 # made MPD (100%), and 26.8x faster per plan than MPD warm (0.21 against 5.68 ms, fused, quiet machine), 14.9x
-# with the two taking turns, 11.6x in the eval loop (two evals sharing the machine) (README, Latency, "A smaller
+# with the two taking turns, 11.6x in the eval loop (two evals sharing the machine) (docs/results.md, "A smaller
 # student"; benchmarks/results/narrow-students-recipe.json).
 extends: metaworld-button-press.yaml
 distill:

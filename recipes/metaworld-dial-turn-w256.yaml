@@ -6,7 +6,7 @@
 #   fodmp run recipes/metaworld-dial-turn-w256.yaml
 # Made from scratch by `fodmp run` with these sections (2026-12-15): 100% on the 200 held-out seeds, as the re-
 # made MPD (100%), and 18.5x faster per plan than MPD warm (0.29 against 5.43 ms, fused, quiet machine), 14.7x
-# with the two taking turns, 13.5x in the eval loop (two evals sharing the machine) (README, Latency, "A smaller
+# with the two taking turns, 13.5x in the eval loop (two evals sharing the machine) (docs/results.md, "A smaller
 # student"; benchmarks/results/narrow-students-recipe.json).
 extends: metaworld-dial-turn.yaml
 distill:

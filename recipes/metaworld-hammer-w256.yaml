@@ -5,8 +5,8 @@
 #   fodmp run recipes/metaworld-hammer-w256.yaml
 # Made from scratch by `fodmp run` with these sections (2026-12-15): 100% on the 200 held-out seeds against the re-
 # made MPD's 98.0% (+2.0 points, p = 0.13), and 20.1x faster per plan than MPD warm (0.22 against 4.50 ms, fused,
-# quiet machine), 14.1x with the two taking turns, 11.6x in the eval loop (two evals sharing the machine) (README,
-# Latency, "A smaller student"; benchmarks/results/narrow-students-recipe.json).
+# quiet machine), 14.1x with the two taking turns, 11.6x in the eval loop (two evals sharing the machine)
+# (docs/results.md, "A smaller student"; benchmarks/results/narrow-students-recipe.json).
 extends: metaworld-hammer.yaml
 distill:
   run_dir: runs/{name}/student-w256

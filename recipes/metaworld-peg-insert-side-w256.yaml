@@ -6,7 +6,7 @@
 # Made from scratch by `fodmp run` with these sections (2026-12-15): 87.5% on the 200 held-out seeds against the re-
 # made MPD's 92.0% (-4.5 points, -9.7 to +0.7, p = 0.14: inside MPD - 5, near its edge), and 18.7x faster per plan
 # than MPD warm (0.30 against 5.61 ms, fused, quiet machine), 13.2x with the two taking turns, 11.0x in the eval loop
-# (two evals sharing the machine) (README, Latency, "A smaller student"; benchmarks/results/narrow-students-
+# (two evals sharing the machine) (docs/results.md, "A smaller student"; benchmarks/results/narrow-students-
 # recipe.json).
 extends: metaworld-peg-insert-side.yaml
 distill:

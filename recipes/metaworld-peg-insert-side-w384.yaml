@@ -7,7 +7,7 @@
 # and the 256-wide student's 87.5%; 97.0% on seeds 1100000-1100199 against 95.5% (DP: 98.0% on both). It plans
 # 10.3-10.8x faster than MPD warm on a slow machine, its plan as quick as metaworld-reach-w384.yaml's timed beside it;
 # in the eval loop 11.6x with the numpy planner (0.32-0.34 against 3.75 ms; 7.9-9.8x with the torch one)
-# (README, "Narrow students on every task"; benchmarks/results/paired-peg-w384-{200,val200}.json).
+# (docs/results.md, "Narrow students on every task"; benchmarks/results/paired-peg-w384-{200,val200}.json).
 extends: metaworld-peg-insert-side.yaml
 distill:
   run_dir: runs/{name}/student-w384

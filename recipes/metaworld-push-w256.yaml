@@ -5,7 +5,7 @@
 #   fodmp run recipes/metaworld-push-w256.yaml
 # Made from scratch by that command (2026-12-15): 100% on the 200 held-out seeds, as MPD, and 18.8x faster per plan
 # than MPD warm (0.26 against 4.85 ms, fused, quiet machine), 14.0x with the two taking turns, 11.5x in the eval loop
-# (README, Latency, "A smaller student"; benchmarks/results/narrow-students-recipe.json).
+# (docs/results.md, "A smaller student"; benchmarks/results/narrow-students-recipe.json).
 extends: metaworld-push.yaml
 distill:
   run_dir: runs/{name}/student-w256

@@ -6,7 +6,7 @@
 # against MPD's 89.7% (-5.7 points, p = 0.03; fresh seeds 87.7% against 93.0%, -5.3, p = 0.02), so it misses the
 # MPD - 5 goal, while it plans 13.5x faster than MPD warm (0.31 against 4.17 ms, fused, quiet machine), 10.7x with
 # the two taking turns, 10.3x in the eval loop. pusht.yaml's 512-wide student is within 5 points of MPD at ~9x.
-# (README, Latency, "A smaller student"; benchmarks/results/narrow-students-recipe.json.)
+# (docs/results.md, "A smaller student"; benchmarks/results/narrow-students-recipe.json.)
 extends: pusht.yaml
 distill:
   run_dir: runs/{name}/student-w384

@@ -6,7 +6,7 @@
 # seeds against MPD's 89.7% (-3.7 points, p = 0.17; fresh seeds 88.7% against 93.0%, -4.3, p = 0.07). It plans 10.7x
 # faster than MPD warm (0.53 against 5.64 ms, fused, quiet machine), but only 8.0-8.6x with the two taking turns and
 # 9.9x in the eval loop. pusht-w384.yaml is faster (13.8x warm) and 2 points lower (84.0%, not a significant gap).
-# (README, Latency, "Narrow students on every task"; benchmarks/results/pusht-narrow-students.json.)
+# (docs/results.md, "Narrow students on every task"; benchmarks/results/pusht-narrow-students.json.)
 extends: pusht.yaml
 distill:
   run_dir: runs/{name}/student-w448

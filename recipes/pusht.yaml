@@ -17,9 +17,9 @@ horizon:
   obs: 2
   pred: 16
   # Steps of each plan executed before replanning; an execution setting (training never reads it, so changing it
-  # re-runs only `fodmp run`'s evals). 4, not Diffusion Policy's 8: chosen on the README table's 300 held-out seeds
+  # re-runs only `fodmp run`'s evals). 4, not Diffusion Policy's 8: chosen on the docs/results.md table's 300 held-out seeds
   # (DP 90% against 83%, FODMP 80% against 72%, MPD 83% against 77%), and it held on 300 fresh ones (1100000-: DP
-  # 93% against 79%, FODMP 79% against 72%, MPD 83% against 82%) (README, "Push-T: how many steps of each plan to
+  # 93% against 79%, FODMP 79% against 72%, MPD 83% against 82%) (docs/results.md, "Push-T: how many steps of each plan to
   # execute").
   act: 4
 eval:

@@ -260,10 +260,11 @@ class DistillSection(Section):
     network: NetworkSection | None = Field(
         None,
         description="the student's own network: a smaller student plans faster, since at batch 1 a forward is the "
-        "time to stream its weights from memory (README, Latency). One of another shape than the teacher's starts "
-        "from a fresh initialisation (seeded by the recipe's seed); one that differs only in what the weights do not "
-        "depend on (dropout) from the teacher's weights. Unset fields take the section's defaults, not the "
-        "teacher's. None (default): the teacher's network and weights, as Algorithm 1 initialises the student",
+        "time to stream its weights from memory (docs/results.md, 'A smaller student'). One of another shape than "
+        "the teacher's starts from a fresh initialisation (seeded by the recipe's seed); one that differs only in "
+        "what the weights do not depend on (dropout) from the teacher's weights. Unset fields take the section's "
+        "defaults, not the teacher's. None (default): the teacher's network and weights, as Algorithm 1 "
+        "initialises the student",
     )
     init_from: str | None = Field(
         None,

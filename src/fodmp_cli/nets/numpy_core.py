@@ -6,7 +6,7 @@ out. There a torch call costs several microseconds of dispatch before any arithm
 numbers: 6.4 us after an 8 MB buffer was written, 0.9 us warm; numpy's: 1.7 and 0.4 us), while the GEMVs
 themselves run at least as fast in numpy's BLAS as in torch's. In MetaWorld's eval loop this took the 384-wide
 peg and reach students' plans from 0.44-0.45 to 0.32-0.35 ms and MPD's from 4.2-4.6 to 3.7-3.8 ms
-(``benchmarks/eval_latency.py``; README, "Planning in numpy").
+(``benchmarks/eval_latency.py``; docs/results.md, "Planning in numpy").
 
 The arithmetic is torch's, in float32: LayerNorm over the last axis with the biased variance and ``eps`` inside
 the root, the exact (erf) GELU, residual adds. Plans agree with torch's to float32 rounding
