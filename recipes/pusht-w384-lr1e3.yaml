@@ -13,6 +13,8 @@
 # `fodmp run recipes/pusht-w384-lr1e3.yaml` (2026-12-15, beside pusht-w384.yaml's data and teachers) re-made the
 # student bit for bit: the same weights as the run above. Re-evaluated with the numpy planner: 88.7% against MPD's
 # 90.0% held out (-1.3) and 88.7% against 93.7% fresh (-5.0, on the line; paired-pusht-w384-lr1e3-numpy-*.json).
+# Distilled for 15000 steps instead (pusht-w384-lr1e3-15k.yaml): 0.8 points better on both seed sets averaged over
+# two runs each, not significantly; that recipe is the narrow set's Push-T student now.
 extends: pusht-w384.yaml
 distill:
   run_dir: runs/{name}/student-w384-lr1e3
