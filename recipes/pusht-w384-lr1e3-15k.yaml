@@ -11,6 +11,8 @@
 # points above the 9000-step recipe's two runs on both seed sets (88.0 against 87.2 held out, 89.8 against 89.0
 # fresh); no single run differs significantly from its 9000-step twin (p >= 0.42). The same network, so the same
 # speed: 12.0x MPD in the eval loop (benchmarks/results/paired-pusht-w384-lr1e3-15k[-seed1]-numpy-{300,val300}.json).
+# `fodmp run recipes/pusht-w384-lr1e3-15k.yaml` (2026-12-15, beside pusht-w384.yaml's data and teachers) re-made the
+# seed-0 student bit for bit: every tensor of its model and policy files equal.
 extends: pusht-w384-lr1e3.yaml
 distill:
   run_dir: runs/{name}/student-w384-lr1e3-15k
