@@ -10,6 +10,9 @@
 # 95.5% against 98.0% held out, 91.5% against 97.0% fresh (-5.5; float32 rounding moved 9 of the 200 fresh seeds).
 # A second distill under seed 1 (same starting point): 95.0% held out (-3.0), 92.5% fresh (-4.5)
 # (benchmarks/results/paired-reach-w384-seed1-numpy-{200,val200}.json).
+# With the endpoint term at the MPD teacher's own closed-loop states instead of the demonstrations'
+# (metaworld-reach-w384-eo.yaml): 99.5%/98.0% held out and 99.0%/99.0% fresh over two runs; that recipe is the narrow
+# set's reach student now.
 # At 256 wide reach's student reads 66.5%: distillation damages its starting point there (docs/results.md, "Narrow students
 # on every task"; benchmarks/results/narrow-students-recipe.json, reach-narrow-students.json).
 extends: metaworld-reach.yaml
