@@ -11,7 +11,10 @@
 # 98.0% and 99.0% for seed 1, against MPD's 98.0% and 97.0% and the demonstrations-state recipe's two runs' 95.25%
 # and 92.0% (+3.5 held out, +7.0 fresh, averaged over the two runs each). The same network, so the same speed.
 # (benchmarks/results/paired-reach-w384-eo[-seed1]-numpy-{200,val200}.json; docs/results.md, "Narrow students on
-# every task".) The same states did not help Push-T's student (paired-pusht-w384-lr1e3-15k-eo*).
+# every task".) The same states did not help Push-T's student (paired-pusht-w384-lr1e3-15k-eo*). In the eval loop on a
+# quiet machine: 0.36-0.42 ms against MPD's 4.07-4.28 ms, 11.4x in median (eval-latency-numpy-reach-w384-eo.json).
+# `fodmp run recipes/metaworld-reach-w384-eo.yaml` (2026-12-16, beside metaworld-reach-w384.yaml's data and teachers)
+# recorded the same rollouts and re-made the seed-0 student bit for bit: every tensor of its model and policy files equal.
 extends: metaworld-reach-w384.yaml
 distill:
   run_dir: runs/{name}/student-w384-eo
