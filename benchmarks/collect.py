@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 
 from fodmp_cli import registry
-from fodmp_cli.collect import collect
 from fodmp_cli.data.collect_pool import make_pool
 from fodmp_cli.data.replay_buffer import ReplayBuffer
 from fodmp_cli.recipe import Recipe, load_recipe
+from fodmp_cli.stages.collect import collect
 
 
 def _same_datasets(paths: list[str], others: list[str]) -> bool:

@@ -26,12 +26,13 @@ from pathlib import Path
 
 import torch
 
-from fodmp_cli.diffusion import sampler_sigmas
-from fodmp_cli.distill import decoder_noise_basis, projected_parameter_noise
-from fodmp_cli.evaluate import resolve_policy_path
-from fodmp_cli.policy import Policy
+from fodmp_cli.models.diffusion import sampler_sigmas
+from fodmp_cli.models.student import decoder_noise_basis
 from fodmp_cli.recipe import load_recipe
-from fodmp_cli.teacher import load_training_data
+from fodmp_cli.runtime.policy import Policy
+from fodmp_cli.runtime.policy_file import resolve_policy_path
+from fodmp_cli.train.data import load_training_data
+from fodmp_cli.train.distill_task import projected_parameter_noise
 
 
 def rms(a: torch.Tensor, b: torch.Tensor) -> float:

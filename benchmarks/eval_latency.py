@@ -23,7 +23,8 @@ import torch
 from threadpoolctl import threadpool_info
 
 from fodmp_cli.errors import UserError
-from fodmp_cli.evaluate import check_writable, evaluate, resolve_policy_path
+from fodmp_cli.runtime.policy_file import resolve_policy_path
+from fodmp_cli.stages.evaluate import check_writable, evaluate
 
 
 def measure(policies: list[str], episodes: int, seed: int, repeats: int) -> dict:

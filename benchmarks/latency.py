@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fodmp_cli.evaluate import resolve_policy_path
-from fodmp_cli.policy import Policy
+from fodmp_cli.runtime.policy import Policy
+from fodmp_cli.runtime.policy_file import resolve_policy_path
 from fodmp_cli.threads import set_threads
 
 

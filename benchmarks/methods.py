@@ -18,20 +18,15 @@ import sys
 import time
 from pathlib import Path
 
-from fodmp_cli.collect import collect
-from fodmp_cli.distill import distill
 from fodmp_cli.errors import UserError
-from fodmp_cli.evaluate import evaluate, recipe_act_steps
-from fodmp_cli.pipeline import (
-    earlier_stage_keys,
-    record_rollouts_stage,
-    run_stage,
-    stage_keys,
-    train_init_teacher_stage,
-)
-from fodmp_cli.policy import act_steps_for
 from fodmp_cli.recipe import load_recipe
-from fodmp_cli.teacher import train_teacher
+from fodmp_cli.runtime.policy import act_steps_for
+from fodmp_cli.stages.collect import collect
+from fodmp_cli.stages.distill import distill
+from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
+from fodmp_cli.stages.run import record_rollouts_stage, run_stage, train_init_teacher_stage
+from fodmp_cli.stages.stamps import earlier_stage_keys, stage_keys
+from fodmp_cli.stages.teacher import train_teacher
 from table import markdown
 from table import row as report_row
 

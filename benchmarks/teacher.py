@@ -20,11 +20,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from fodmp_cli.collect import collect
-from fodmp_cli.evaluate import evaluate, recipe_act_steps
-from fodmp_cli.pipeline import earlier_stage_keys, run_stage, stage_keys
 from fodmp_cli.recipe import load_recipe
-from fodmp_cli.teacher import train_teacher
+from fodmp_cli.stages.collect import collect
+from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
+from fodmp_cli.stages.run import run_stage
+from fodmp_cli.stages.stamps import earlier_stage_keys, stage_keys
+from fodmp_cli.stages.teacher import train_teacher
 
 
 def free_port() -> int:

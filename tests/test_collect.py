@@ -18,12 +18,12 @@ import pytest
 import yaml
 
 from fodmp_cli.cli import main
-from fodmp_cli.collect import collect, env_digest
 from fodmp_cli.data.replay_buffer import ReplayBuffer
 from fodmp_cli.data.seeds import SEED_SCHEME, episode_seed
 from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.progress import ProgressBar
 from fodmp_cli.recipe import load_recipe
+from fodmp_cli.stages.collect import collect, env_digest
 
 REPO = Path(__file__).resolve().parents[1]
 TOY_PLUGIN = Path(__file__).resolve().parent / "fixtures" / "toy_env_plugin"

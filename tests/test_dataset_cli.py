@@ -17,9 +17,9 @@ import yaml
 import zarr
 
 from fodmp_cli.cli import main
-from fodmp_cli.collect import collect
 from fodmp_cli.data.replay_buffer import ReplayBuffer
 from fodmp_cli.recipe import load_recipe
+from fodmp_cli.stages.collect import collect
 
 TOY_PLUGIN = Path(__file__).resolve().parent / "fixtures" / "toy_env_plugin"
 FODMP = str(Path(sys.executable).with_name("fodmp"))

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from fodmp_cli.diffusion import (
+from fodmp_cli.models.diffusion import (
     Preconditioning,
     geometric_sigmas,
     karras_sigmas,

@@ -9,20 +9,18 @@ import pytest
 import torch
 
 from fodmp_cli.data.windows import Windows
-from fodmp_cli.denoiser import build_denoiser
-from fodmp_cli.diffusion import geometric_sigmas, ode_step, sample_ode
-from fodmp_cli.distill import (
+from fodmp_cli.models.denoiser import build_denoiser
+from fodmp_cli.models.diffusion import geometric_sigmas, ode_step, sample_ode
+from fodmp_cli.models.student import build_student, decoder_noise_basis, student_model_meta
+from fodmp_cli.recipe import DistillSection, NetworkSection
+from fodmp_cli.stages.distill import _weight_shape
+from fodmp_cli.train.distill_task import (
     ConsistencyDistillationTask,
-    _weight_shape,
-    build_student,
-    decoder_noise_basis,
     distill_emas,
     projected_parameter_noise,
     pseudo_huber,
-    student_model_meta,
 )
-from fodmp_cli.recipe import DistillSection, NetworkSection
-from fodmp_cli.train import TrainSettings, train
+from fodmp_cli.train.loop import TrainSettings, train
 
 STEPS = 8
 

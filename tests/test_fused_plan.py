@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from fodmp_cli.data.normalizer import Normalizer
-from fodmp_cli.denoiser import build_denoiser
-from fodmp_cli.distill import build_student
-from fodmp_cli.fused_plan import NotFusable, fuse_one_step_student, fuse_policy_model, fusion_refusal
-from fodmp_cli.policy import Policy
+from fodmp_cli.models.denoiser import build_denoiser
+from fodmp_cli.models.student import build_student
+from fodmp_cli.runtime.fused import NotFusable, fuse_one_step_student, fuse_policy_model, fusion_refusal
+from fodmp_cli.runtime.policy import Policy
 
 STEPS, DOF, OBS_STEPS, OBS_DIM = 8, 2, 2, 3
 

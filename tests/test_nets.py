@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fodmp_cli.nets import NetShapes, build_network
+from fodmp_cli.models.nets import NetShapes, build_network
 
 SHAPES = NetShapes(pred_steps=6, dof=3, obs_steps=2, obs_dim=5, num_params=20)
 SIZES = {"width": 32, "depth": 2, "heads": 4, "ff_mult": 2, "sigma_embedding": 16, "dropout": 0.0}

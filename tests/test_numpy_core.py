@@ -10,8 +10,8 @@ import torch
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from fodmp_cli.errors import UserError
-from fodmp_cli.nets import NetShapes, build_network
-from fodmp_cli.nets.numpy_core import NumpyCore, SharedArrays
+from fodmp_cli.models.nets import NetShapes, build_network
+from fodmp_cli.models.numpy_core import NumpyCore, SharedArrays
 from fodmp_cli.threads import set_threads
 
 SHAPES = NetShapes(pred_steps=6, dof=3, obs_steps=2, obs_dim=5, num_params=20)
@@ -82,7 +82,7 @@ def test_set_threads_sets_torchs_and_the_blas_threads() -> None:
 
 def test_eval_rollouts_set_both_thread_pools(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """``fodmp eval``'s rollout worker sets its threads through set_threads (torch's and the BLAS's), first."""
-    from fodmp_cli import evaluate
+    from fodmp_cli.stages import evaluate
 
     calls: list[int] = []
     monkeypatch.setattr(evaluate, "set_threads", calls.append)

@@ -13,13 +13,16 @@ import pytest
 import torch
 
 from conftest import REPO
-from fodmp_cli.artifacts import file_sha256, read_policy_metadata
+from fodmp_cli.artifacts import file_sha256
 from fodmp_cli.cli import main
 from fodmp_cli.data.plan_inputs import load_plan_inputs, save_plan_inputs
-from fodmp_cli.distill import _initialise_from, build_student, student_model_meta
-from fodmp_cli.pipeline import _stamp_path, earlier_stage_keys, read_stamp, run_stage, stage_keys
-from fodmp_cli.policy import Policy
+from fodmp_cli.models.student import build_student, student_model_meta
 from fodmp_cli.recipe import RecipeError, load_recipe
+from fodmp_cli.runtime.policy import Policy
+from fodmp_cli.runtime.policy_file import read_policy_metadata
+from fodmp_cli.stages.distill import _initialise_from
+from fodmp_cli.stages.run import run_stage
+from fodmp_cli.stages.stamps import _stamp_path, earlier_stage_keys, read_stamp, stage_keys
 
 RECIPE = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
 EVAL_KEYS = {"method", "env", "episodes", "success_rate", "mean_score", "sampler_steps", "latency_ms", "seeds"}

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from fodmp_cli.errors import UserError
-from fodmp_cli.policy import Policy, act_steps_for, recipe_act_override, sampler_network_calls, sampler_with_steps
+from fodmp_cli.runtime.policy import (
+    Policy,
+    act_steps_for,
+    recipe_act_override,
+    sampler_network_calls,
+    sampler_with_steps,
+)
 
 TEACHER = {"kind": "teacher", "sampler": {"solver": "euler", "steps": 10, "sigma_max": 5.0, "sigma_min": 0.05}}
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from fodmp_cli.distill import _weight_shape
 from fodmp_cli.recipe import RecipeError, apply_overrides, deep_merge, load_recipe
+from fodmp_cli.stages.distill import _weight_shape
 
 BASE = "name: demo\nseed: 3\nenv:\n  name: fake\n  size: 5\n"
 

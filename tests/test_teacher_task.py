@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import torch
 
 from fodmp_cli.data.windows import Windows
-from fodmp_cli.teacher import DenoisingTask
+from fodmp_cli.train.teacher_task import DenoisingTask
 
 
 def _windows(n: int, seed: int) -> Windows:

@@ -22,7 +22,7 @@ from torch import nn
 
 from fixtures.toy_training import ToyTask, make_model, state_digest, toy_settings
 from fodmp_cli.errors import StageError
-from fodmp_cli.train import (
+from fodmp_cli.train.loop import (
     TrainResult,
     TrainSettings,
     ema_decay_at,

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 from serve_support import tiny_student
 
-from fodmp_cli.artifacts import atomic_save_safetensors, load_policy_tensors, read_policy_metadata, tensors_sha256
+from fodmp_cli.artifacts import atomic_save_safetensors
 from fodmp_cli.cli import main
-from fodmp_cli.evaluate import evaluate
-from fodmp_cli.policy import Policy
+from fodmp_cli.runtime.policy import Policy
+from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata, tensors_sha256
+from fodmp_cli.stages.evaluate import evaluate
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ import zenoh
 from serve_support import client_session, free_port, get_all, tiny_student, wait_for
 
 from fodmp_cli.artifacts import file_sha256
-from fodmp_cli.policy import Policy
+from fodmp_cli.runtime.policy import Policy
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.server import PolicyServer
 from fodmp_cli.serve.zenoh_config import ZenohSettings

@@ -18,9 +18,9 @@ from fodmp_cli import registry
 from fodmp_cli.artifacts import file_sha256
 from fodmp_cli.cli import main
 from fodmp_cli.errors import StageError, UserError
-from fodmp_cli.policy import Policy, RecedingHorizonController
 from fodmp_cli.recipe import load_recipe
-from fodmp_cli.serve.executor import ActivePlan, PlanExecutor
+from fodmp_cli.runtime.executor import ActivePlan, PlanExecutor
+from fodmp_cli.runtime.policy import Policy, RecedingHorizonController
 from fodmp_cli.serve.robot import Robot, RobotSettings, request_seed
 from fodmp_cli.serve.server import PolicyServer
 from fodmp_cli.serve.zenoh_config import ZenohSettings
@@ -202,7 +202,7 @@ def test_robot_refuses_a_server_trained_for_another_env(endpoint: str, capsys: p
 def test_robot_refuses_seeds_used_for_training(
     endpoint: str, student: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from fodmp_cli.artifacts import read_policy_metadata
+    from fodmp_cli.runtime.policy_file import read_policy_metadata
 
     train_seed = read_policy_metadata(student)["dataset_seeds"][0]
     args = ["robot", str(RECIPE), "--zenoh", "--connect", endpoint, "--key", KEY, "--seed", str(train_seed)]

@@ -20,12 +20,13 @@ from serve_support import RECIPE, free_port, tiny_student
 
 from fodmp_cli import registry
 from fodmp_cli.artifacts import file_sha256
-from fodmp_cli.evaluate import evaluate, resolve_policy_path
-from fodmp_cli.policy import Policy
 from fodmp_cli.recipe import load_recipe
+from fodmp_cli.runtime.policy import Policy
+from fodmp_cli.runtime.policy_file import resolve_policy_path
 from fodmp_cli.serve.robot import Robot, RobotSettings
 from fodmp_cli.serve.server import PolicyServer
 from fodmp_cli.serve.zenoh_config import ZenohSettings
+from fodmp_cli.stages.evaluate import evaluate
 
 
 @pytest.mark.slow

@@ -14,8 +14,8 @@ from serve_support import RECIPE, ServeProcess, client_session, free_port, get_a
 
 from fodmp_cli import registry
 from fodmp_cli.artifacts import file_sha256
-from fodmp_cli.policy import Policy
 from fodmp_cli.recipe import load_recipe
+from fodmp_cli.runtime.policy import Policy
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.robot import Robot, RobotSettings
 from fodmp_cli.serve.server import PolicyServer

@@ -17,8 +17,8 @@ from serve_support import free_port, get_all, tiny_student
 
 from fodmp_cli.artifacts import file_sha256
 from fodmp_cli.errors import UserError
-from fodmp_cli.policy import Policy
 from fodmp_cli.recipe import TlsSection
+from fodmp_cli.runtime.policy import Policy
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.server import PolicyServer
 from fodmp_cli.serve.zenoh_config import TlsSettings, ZenohSettings, build_config, tls_from_flags

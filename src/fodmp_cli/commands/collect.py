@@ -1,4 +1,4 @@
-"""``fodmp collect``: expert demonstrations into a zarr replay buffer (see :mod:`fodmp_cli.collect`)."""
+"""``fodmp collect``: expert demonstrations into a zarr replay buffer (see :mod:`fodmp_cli.stages.collect`)."""
 
 from __future__ import annotations
 
@@ -46,8 +46,8 @@ def collect_command(
 ) -> None:
     """Run the env's scripted expert and store successful episodes in a zarr replay buffer."""
     from fodmp_cli.cli import emit  # cli imports this module while registering commands
-    from fodmp_cli.collect import collect
     from fodmp_cli.recipe import load_recipe
+    from fodmp_cli.stages.collect import collect
 
     sets = list(overrides or [])
     # flags are recipe overrides applied last, so the stored and printed recipe says what ran

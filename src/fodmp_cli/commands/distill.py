@@ -28,8 +28,8 @@ def distill_command(
 ) -> None:
     """Consistency-distill the teacher into a one-step student (FODMP; ManiCM-style with the chunk decoder)."""
     from fodmp_cli.cli import emit
-    from fodmp_cli.distill import distill
     from fodmp_cli.recipe import load_recipe
+    from fodmp_cli.stages.distill import distill
 
     loaded = load_recipe(recipe, overrides or [])
     summary = distill(

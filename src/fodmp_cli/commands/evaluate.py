@@ -52,9 +52,9 @@ def eval_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Closed-loop rollouts on seeds disjoint from training: success, score, latency, smoothness."""
-    from fodmp_cli.artifacts import read_policy_metadata
     from fodmp_cli.cli import emit
-    from fodmp_cli.evaluate import evaluate, resolve_policy_path
+    from fodmp_cli.runtime.policy_file import read_policy_metadata, resolve_policy_path
+    from fodmp_cli.stages.evaluate import evaluate
 
     defaults = read_policy_metadata(resolve_policy_path(target)).get("eval_defaults", {})
     report = evaluate(

@@ -1,4 +1,4 @@
-"""``fodmp export safetensors`` and ``fodmp inspect`` (see :mod:`fodmp_cli.export`)."""
+"""``fodmp export safetensors`` and ``fodmp inspect`` (see :mod:`fodmp_cli.stages.export`)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def export_safetensors_command(
 ) -> None:
     """Weights, normalizer statistics and every bit of metadata in one file, with a digest of its tensors."""
     from fodmp_cli.cli import emit
-    from fodmp_cli.export import export_safetensors
+    from fodmp_cli.stages.export import export_safetensors
 
     if out is None:
         raise UserError("--out/-o: required, the model file to write (e.g. -o model.safetensors)")
@@ -43,7 +43,7 @@ def inspect_command(
 ) -> None:
     """Print a model file's metadata after checking its format version and tensor digest."""
     from fodmp_cli.cli import emit
-    from fodmp_cli.export import inspect_model, inspect_text
+    from fodmp_cli.stages.export import inspect_model, inspect_text
 
     report = inspect_model(model)
     emit(report, as_json, None if as_json else inspect_text(report))

@@ -107,8 +107,8 @@ def robot_command(
     """
     from fodmp_cli import registry
     from fodmp_cli.cli import emit
-    from fodmp_cli.policy import act_steps_for
     from fodmp_cli.recipe import load_recipe
+    from fodmp_cli.runtime.policy import act_steps_for
     from fodmp_cli.serve.robot import Robot, RobotSettings
     from fodmp_cli.serve.zenoh_config import ZenohSettings, build_config, tls_from_flags
 

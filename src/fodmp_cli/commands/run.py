@@ -16,8 +16,8 @@ def run_command(
 ) -> None:
     """Chain collect, train-teacher, distill and eval; stages whose inputs did not change are skipped."""
     from fodmp_cli.cli import emit
-    from fodmp_cli.pipeline import run_pipeline
     from fodmp_cli.recipe import load_recipe
+    from fodmp_cli.stages.run import run_pipeline
 
     report = run_pipeline(load_recipe(recipe, overrides or []), device=device, quiet=quiet)
     lines = [f"fodmp run {report['recipe']}:"]

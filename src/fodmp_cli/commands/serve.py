@@ -72,8 +72,8 @@ def serve_command(
     """
     from fodmp_cli.artifacts import file_sha256
     from fodmp_cli.cli import emit
-    from fodmp_cli.evaluate import resolve_policy_path
-    from fodmp_cli.policy import Policy
+    from fodmp_cli.runtime.policy import Policy
+    from fodmp_cli.runtime.policy_file import resolve_policy_path
     from fodmp_cli.serve.server import PolicyServer
     from fodmp_cli.serve.zenoh_config import (
         DEFAULT_KEY,

@@ -26,7 +26,7 @@ def train_teacher_command(
     """Train the multi-step diffusion teacher: MPD with a ProDMP/B-spline decoder, DP with the chunk decoder."""
     from fodmp_cli.cli import emit
     from fodmp_cli.recipe import load_recipe
-    from fodmp_cli.teacher import train_teacher
+    from fodmp_cli.stages.teacher import train_teacher
 
     loaded = load_recipe(recipe, overrides or [])
     summary = train_teacher(loaded, data_path=data, out=out, steps=steps, resume=resume, device=device, quiet=quiet)

@@ -33,10 +33,11 @@ from typing import Any
 import numpy as np
 
 from fodmp_cli.errors import StageError, UserError
-from fodmp_cli.evaluate import EpisodeOutcome, smoothness, wilson_interval
-from fodmp_cli.policy import act_steps_for, recipe_act_override
+from fodmp_cli.runtime.episode import EpisodeOutcome
+from fodmp_cli.runtime.executor import ActivePlan, EpisodeTrace, PlanExecutor
+from fodmp_cli.runtime.metrics import smoothness, wilson_interval
+from fodmp_cli.runtime.policy import act_steps_for, recipe_act_override
 from fodmp_cli.serve import wire
-from fodmp_cli.serve.executor import ActivePlan, EpisodeTrace, PlanExecutor
 from fodmp_cli.serve.plan_client import Outcome, PlanClient, SentRequest, fetch_info
 from fodmp_cli.serve.zenoh_config import ZenohSettings, check_key_prefix, open_session
 

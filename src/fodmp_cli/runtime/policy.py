@@ -17,12 +17,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from fodmp_cli.artifacts import load_policy_tensors, read_policy_metadata
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.errors import UserError
+from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata
 
 if TYPE_CHECKING:
-    from fodmp_cli.fused_plan import FusedOneStepPlan, FusedTeacherPlan
+    from fodmp_cli.runtime.fused import FusedOneStepPlan, FusedTeacherPlan
 
 # The largest magnitude a float32 holds: plans are computed in float32, so a larger input would become Inf.
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -97,7 +97,7 @@ def sampler_network_calls(kind: str, sampler: Mapping[str, Any]) -> int:
     if kind == "student":
         per_step = 2 if sampler.get("noise") == "teacher_estimate" else 1
         return per_step * int(sampler["steps"])
-    from fodmp_cli.diffusion import network_calls
+    from fodmp_cli.models.diffusion import network_calls
 
     return network_calls(int(sampler["steps"]), sampler["solver"])
 
@@ -121,8 +121,8 @@ class Policy:
         act_steps: int | None = None,
         fused: bool = True,
     ) -> None:
-        from fodmp_cli.denoiser import build_denoiser
-        from fodmp_cli.fused_plan import fuse_policy_model
+        from fodmp_cli.models.denoiser import build_denoiser
+        from fodmp_cli.runtime.fused import fuse_policy_model
 
         self.meta = meta
         self.kind = meta["kind"]
@@ -132,7 +132,7 @@ class Policy:
         if self.kind == "teacher":
             self.model = build_denoiser(meta["model"])
         elif self.kind == "student":
-            from fodmp_cli.distill import build_student
+            from fodmp_cli.models.student import build_student
 
             self.model = build_student(meta["model"])
         else:
@@ -243,7 +243,7 @@ class Policy:
         )
 
     def _teacher_sigmas(self) -> torch.Tensor:
-        from fodmp_cli.diffusion import sampler_sigmas
+        from fodmp_cli.models.diffusion import sampler_sigmas
 
         if not hasattr(self, "_sigmas"):
             self._sigmas = sampler_sigmas(self.sampler)

@@ -16,10 +16,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fodmp_cli.nets.embedding import SigmaEmbedding
+from fodmp_cli.models.nets.embedding import SigmaEmbedding
 
 if TYPE_CHECKING:
-    from fodmp_cli.nets import NetShapes
+    from fodmp_cli.models.nets import NetShapes
 
 
 class _FiLMBlock(nn.Module):

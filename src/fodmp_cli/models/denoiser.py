@@ -13,8 +13,8 @@ import torch
 from torch import nn
 
 from fodmp_cli.api import Decoder
-from fodmp_cli.diffusion import Level, Preconditioning, sample_ode
-from fodmp_cli.nets import NetShapes
+from fodmp_cli.models.diffusion import Level, Preconditioning, sample_ode
+from fodmp_cli.models.nets import NetShapes
 
 
 class TrajectoryDenoiser(nn.Module):
@@ -92,7 +92,7 @@ def build_denoiser(model_meta: dict) -> TrajectoryDenoiser:
     """Rebuild a denoiser from the ``model`` block of policy metadata (also used to create one for training)."""
     from fodmp_cli import registry
     from fodmp_cli.api import TimeGrid
-    from fodmp_cli.nets import build_network
+    from fodmp_cli.models.nets import build_network
 
     decoder_cls = registry.load_decoder(model_meta["decoder"]["name"])
     grid = TimeGrid(dt=float(model_meta["grid"]["dt"]), steps=int(model_meta["grid"]["steps"]))

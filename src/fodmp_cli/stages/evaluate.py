@@ -8,7 +8,6 @@ model's hash and the sampler's network calls per plan; latency is per plan at ba
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing as mp
 import os
 import time
@@ -19,10 +18,13 @@ from typing import Any
 import numpy as np
 
 from fodmp_cli import registry
-from fodmp_cli.artifacts import atomic_write_json, file_sha256, read_policy_metadata
+from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.data.plan_inputs import save_plan_inputs
 from fodmp_cli.errors import UserError
-from fodmp_cli.policy import (
+from fodmp_cli.reports import override_report_name
+from fodmp_cli.runtime.episode import run_episode
+from fodmp_cli.runtime.metrics import wilson_interval
+from fodmp_cli.runtime.policy import (
     Policy,
     RecedingHorizonController,
     act_steps_for,
@@ -30,106 +32,10 @@ from fodmp_cli.policy import (
     sampler_network_calls,
     sampler_with_steps,
 )
-from fodmp_cli.reports import override_report_name
+from fodmp_cli.runtime.policy_file import read_policy_metadata, resolve_policy_path
 from fodmp_cli.threads import set_threads
 
 WARMUP_PLANS = 5
-
-
-def resolve_policy_path(target: Path) -> Path:
-    """A run directory (its ``policy.safetensors``) or a policy/model file itself."""
-    if target.is_dir():
-        path = target / "policy.safetensors"
-        if not path.exists():
-            raise UserError(f"{target}: run directory has no policy.safetensors (did its training finish?)")
-        return path
-    if not target.exists():
-        raise UserError(f"{target}: no such run directory or model file")
-    return target
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def smoothness(commanded: np.ndarray, seams: list[int], dt: float) -> dict[str, float]:
-    """Mean squared jerk of the commanded trajectory and acceleration at plan seams vs elsewhere."""
-    if len(commanded) < 4:
-        return {"mean_squared_jerk": 0.0, "seam_accel": 0.0, "nonseam_accel": 0.0}
-    acc = np.diff(commanded, n=2, axis=0) / dt**2  # acc[k] is centred on commanded[k + 1]
-    jerk = np.diff(commanded, n=3, axis=0) / dt**3
-    acc_norm = np.linalg.norm(acc, axis=1)
-    # The seam at commanded index s changes the velocity between s-1 and s: that is acc[s - 2] (centred on s-1).
-    seam_rows = sorted({s - 2 for s in seams if s >= 2 and s - 2 < len(acc)})
-    mask = np.zeros(len(acc), dtype=bool)
-    mask[seam_rows] = True
-    return {
-        "mean_squared_jerk": float(np.mean(jerk**2)),
-        "seam_accel": float(acc_norm[mask].mean()) if mask.any() else 0.0,
-        "nonseam_accel": float(acc_norm[~mask].mean()) if (~mask).any() else 0.0,
-    }
-
-
-class EpisodeOutcome:
-    """Success, score and length of one episode as it unfolds; shared by `fodmp eval` and `fodmp robot`."""
-
-    def __init__(self, plugin: Any, first_info: Any) -> None:
-        self.plugin = plugin
-        self.success = False
-        self.score = float(plugin.score(first_info))
-        self.steps = 0
-        self.first_success_step: int | None = None
-
-    def update(self, info: Any, steps: int) -> None:
-        self.steps = steps
-        self.score = max(self.score, float(self.plugin.score(info)))
-        if not self.success and self.plugin.is_success(info):
-            self.success, self.first_success_step = True, steps
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "success": self.success,
-            "score": self.score,
-            "steps": self.steps,
-            "first_success_step": self.first_success_step,
-        }
-
-
-def run_episode(
-    policy: Policy, plugin: Any, env: Any, seed: int, max_steps: int, record_inputs: bool = False
-) -> dict[str, Any]:
-    initial_state = policy.meta["action_mapping"]["initial_state"]
-    controller = RecedingHorizonController(policy, plugin, initial_state, record_inputs=record_inputs)
-    policy.reseed(seed)
-    obs, info = env.reset(seed=seed)
-    record = plugin.record(obs, info)
-    controller.reset(record)
-    outcome = EpisodeOutcome(plugin, info)
-    for step in range(max_steps):
-        action = controller.act(record)
-        obs, _, terminated, truncated, info = env.step(action)
-        record = plugin.record(obs, info)
-        controller.observe(record)
-        outcome.update(info, step + 1)
-        if terminated or truncated:
-            break
-    commanded = np.asarray(controller.stats.commanded)
-    result = {
-        "seed": seed,
-        **outcome.as_dict(),
-        "plan_ms": controller.stats.plan_ms,
-        "smoothness": smoothness(commanded, controller.stats.seams, policy.dt),
-    }
-    if record_inputs:
-        inputs = controller.stats.plan_inputs
-        result["plan_inputs"] = [{"obs": o.tolist(), "y0": y.tolist(), "dy0": d.tolist()} for o, y, d in inputs]
-    return result
 
 
 def _rollouts(
@@ -241,7 +147,7 @@ def evaluate(
 
 def recipe_act_steps(target: Path, recipe_act: int) -> int | None:
     """The ``act_steps`` for :func:`evaluate` that makes the policy at ``target`` execute its recipe's
-    ``horizon.act``, whatever act it was trained under (see :func:`~fodmp_cli.policy.recipe_act_override`)."""
+    ``horizon.act``, whatever act it was trained under (see :func:`~fodmp_cli.runtime.policy.recipe_act_override`)."""
     return recipe_act_override(recipe_act, read_policy_metadata(resolve_policy_path(target))["horizon"])
 
 

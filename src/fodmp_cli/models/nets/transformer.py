@@ -8,10 +8,10 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
-from fodmp_cli.nets.embedding import SigmaEmbedding
+from fodmp_cli.models.nets.embedding import SigmaEmbedding
 
 if TYPE_CHECKING:
-    from fodmp_cli.nets import NetShapes
+    from fodmp_cli.models.nets import NetShapes
 
 
 class TrajectoryTransformer(nn.Module):

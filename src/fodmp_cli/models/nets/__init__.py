@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
-from fodmp_cli.nets.mlp import ResidualMLP
-from fodmp_cli.nets.transformer import TrajectoryTransformer
+from fodmp_cli.models.nets.mlp import ResidualMLP
+from fodmp_cli.models.nets.transformer import TrajectoryTransformer
 
 
 @dataclass(frozen=True)

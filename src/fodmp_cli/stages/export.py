@@ -4,7 +4,7 @@ A training run's ``policy.safetensors`` already holds every tensor and the metad
 export adds what a file travelling without its run directory should carry: where it came from (run,
 source file hash, git revision, the fully resolved recipe and package versions from the run's
 manifest), when it was exported, and the digest of its tensors (``tensors_sha256``), which every load
-checks (:func:`fodmp_cli.artifacts.load_policy_tensors`), so changed weights are refused, not run.
+checks (:func:`fodmp_cli.runtime.policy_file.load_policy_tensors`), so changed weights are refused, not run.
 Before writing, the export builds the policy and plans once, so a file that cannot plan is never written.
 """
 
@@ -19,15 +19,15 @@ from typing import Any
 import numpy as np
 
 from fodmp_cli import __version__
-from fodmp_cli.artifacts import (
-    file_sha256,
+from fodmp_cli.artifacts import file_sha256
+from fodmp_cli.errors import UserError
+from fodmp_cli.runtime.policy_file import (
     load_policy_tensors,
     read_policy_metadata,
+    resolve_policy_path,
     save_policy,
     tensors_sha256,
 )
-from fodmp_cli.errors import UserError
-from fodmp_cli.evaluate import resolve_policy_path
 
 
 def _manifest(run_dir: Path | None) -> dict[str, Any]:
@@ -41,7 +41,7 @@ def _manifest(run_dir: Path | None) -> dict[str, Any]:
 
 def smoke_plan(path: Path) -> float:
     """Load ``path`` as a Policy and plan once from a neutral input; returns the plan's compute ms."""
-    from fodmp_cli.policy import Policy
+    from fodmp_cli.runtime.policy import Policy
 
     policy = Policy.from_file(path)
     obs = np.zeros((policy.obs_steps, policy.obs_dim))

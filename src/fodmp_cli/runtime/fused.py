@@ -23,7 +23,7 @@ the general path, as does any network but the residual MLP.
 
 Built plans run in numpy, the core too (``nets/numpy_core.py``: at batch 1, after a simulator step, a torch call's
 dispatch costs more than its arithmetic). They hold float32 copies of the weights as they were when built (one
-copy of the network's Linears, shared by a teacher's levels): a :class:`~fodmp_cli.policy.Policy` builds them
+copy of the network's Linears, shared by a teacher's levels): a :class:`~fodmp_cli.runtime.policy.Policy` builds them
 from its file's weights and never changes them.
 """
 
@@ -39,14 +39,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from fodmp_cli.diffusion import sample_ode
-from fodmp_cli.nets.mlp import PlanningWeights, ResidualMLP
-from fodmp_cli.nets.numpy_core import NumpyCore, SharedArrays, float32_copy
+from fodmp_cli.models.diffusion import sample_ode
+from fodmp_cli.models.nets.mlp import PlanningWeights, ResidualMLP
+from fodmp_cli.models.numpy_core import NumpyCore, SharedArrays, float32_copy
 
 if TYPE_CHECKING:
     from fodmp_cli.data.normalizer import Normalizer
-    from fodmp_cli.denoiser import TrajectoryDenoiser
-    from fodmp_cli.distill import ConsistencyStudent
+    from fodmp_cli.models.denoiser import TrajectoryDenoiser
+    from fodmp_cli.models.student import ConsistencyStudent
 
 # Float64 probes of an affine map reproduce it to ~1e-13 relative; anything worse is not affine.
 _AFFINE_TOLERANCE = 1e-9

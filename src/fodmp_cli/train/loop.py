@@ -24,7 +24,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import IO, TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch
@@ -34,10 +34,14 @@ from safetensors.torch import save as save_safetensors_bytes
 from torch.nn.parallel import DistributedDataParallel
 
 from fodmp_cli.artifacts import atomic_save_safetensors, atomic_write_bytes
-from fodmp_cli.checkpoint import Checkpoint, CheckpointStore, cpu_tensors, read_weights
 from fodmp_cli.errors import StageError
 from fodmp_cli.process_exit import mark_process_group_used
 from fodmp_cli.progress import ProgressBar
+from fodmp_cli.recipe import DistillSection, TeacherSection
+from fodmp_cli.train.checkpoint import Checkpoint, CheckpointStore, cpu_tensors, read_weights
+
+if TYPE_CHECKING:
+    from fodmp_cli.train.loop import TrainSettings
 
 #: name of the evaluation/export EMA in checkpoints and in the ``emas`` a task's loss receives
 EMA = "ema"
@@ -830,3 +834,25 @@ def _validation_loss(
     with _rng_preserved(device), torch.no_grad():
         value = task.validation_loss(ema, generator, device)
     return None if value is None else float(value)
+
+
+def train_settings(
+    cfg: TeacherSection | DistillSection, steps: int | None, seed: int, extra_emas: dict[str, float] | None = None
+) -> TrainSettings:
+    """The training loop's settings from a teacher or distill recipe section (``steps`` overrides)."""
+    from fodmp_cli.train.loop import TrainSettings
+
+    return TrainSettings(
+        steps=steps or cfg.steps,
+        batch_size=cfg.batch_size,
+        lr=cfg.optim.lr,
+        betas=tuple(cfg.optim.betas),
+        weight_decay=cfg.optim.weight_decay,
+        warmup_steps=cfg.optim.warmup_steps,
+        grad_clip=cfg.optim.grad_clip,
+        ema_decay=cfg.ema_decay,
+        checkpoint_every=cfg.checkpoint_every,
+        val_every=cfg.checkpoint_every,
+        seed=seed,
+        extra_emas=extra_emas or {},
+    )

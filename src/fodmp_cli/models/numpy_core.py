@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from scipy.special import erf
 
-from fodmp_cli.nets.mlp import PlanningWeights
+from fodmp_cli.models.nets.mlp import PlanningWeights
 
 _SQRT_HALF = np.float32(np.sqrt(0.5))
 

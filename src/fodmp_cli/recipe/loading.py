@@ -1,0 +1,199 @@
+"""Loading recipes: YAML files, their extends chains, --set overrides, and readable validation errors."""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import json
+import typing
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from fodmp_cli import registry
+from fodmp_cli.api import PluginConfig
+from fodmp_cli.errors import UserError
+from fodmp_cli.recipe.sections import PluginSection, Recipe
+
+
+class RecipeError(UserError):
+    """A recipe cannot be loaded; ``str()`` is a complete, user-facing message (one problem per line)."""
+
+    def __init__(self, source: str, problems: Sequence[str]) -> None:
+        self.source = source
+        self.problems = list(problems)
+        super().__init__("\n".join(f"{source}: {p}" for p in self.problems))
+
+
+def deep_merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """Mappings merge key by key; anything else in ``top`` replaces ``base``'s value."""
+    out = copy.deepcopy(dict(base))
+    for key, value in top.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise RecipeError(str(path), ["file not found"])
+    if path.is_dir():
+        raise RecipeError(str(path), ["is a directory, expected a YAML recipe file"])
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise RecipeError(str(path), ["is not UTF-8 text"]) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise RecipeError(str(path), [f"invalid YAML: {where}{problem}"]) from None
+    if data is None:
+        raise RecipeError(str(path), ["is empty; expected a mapping with at least 'name' and 'env'"])
+    if not isinstance(data, dict):
+        raise RecipeError(str(path), [f"expected a mapping at the top level, found {type(data).__name__}"])
+    return data
+
+
+def load_raw(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """Read a recipe file and the chain of files it ``extends``, deep-merged, without validating."""
+    path = Path(path)
+    resolved = path.resolve()
+    if resolved in _chain:
+        cycle = " -> ".join(str(p) for p in (*_chain, resolved))
+        raise RecipeError(str(path), [f"'extends' forms a cycle: {cycle}"])
+    data = _read_yaml(path)
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise RecipeError(str(path), [f"extends: expected a file path, found {type(parent).__name__}"])
+    parent_path = Path(parent) if Path(parent).is_absolute() else path.parent / parent
+    if not parent_path.exists():
+        raise RecipeError(str(path), [f"extends: file not found: {parent_path}"])
+    return deep_merge(load_raw(parent_path, (*_chain, resolved)), data)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"teacher.steps=200"`` -> (["teacher", "steps"], 200); the value is read as YAML."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise RecipeError("--set", [f"expected KEY.PATH=VALUE, got {text!r}"])
+    try:
+        parsed = yaml.safe_load(value) if value.strip() else ""
+    except yaml.YAMLError:
+        parsed = value  # not valid YAML: take the text literally
+    return key.split("."), parsed
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    out = copy.deepcopy(data)
+    for text in overrides:
+        keys, value = parse_override(text)
+        node = out
+        for depth, key in enumerate(keys[:-1]):
+            child = node.get(key)
+            if child is None:
+                child = node[key] = {}
+            elif not isinstance(child, dict):
+                where = ".".join(keys[: depth + 1])
+                raise RecipeError("--set", [f"{text!r}: {where} is a {type(child).__name__}, not a section"])
+            node = child
+        node[keys[-1]] = value
+    return out
+
+
+def _describe(value: Any) -> str:
+    text = json.dumps(value, default=str) if not isinstance(value, str) else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _fields_at(model: type[BaseModel], loc: Sequence[str | int]) -> list[str]:
+    """Valid keys of the section that contains ``loc[-1]``, for 'did you mean' hints."""
+    current: Any = model
+    for part in loc[:-1]:
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return []
+        field_info = current.model_fields.get(str(part))
+        if field_info is None:
+            return []
+        current = _section_type(field_info.annotation)
+    if isinstance(current, type) and issubclass(current, BaseModel):
+        return list(current.model_fields)
+    return []
+
+
+def _section_type(annotation: Any) -> Any:
+    """A field's section model, also where the section is optional (``InitTeacherSection | None``)."""
+    for arg in typing.get_args(annotation):
+        if isinstance(arg, type) and issubclass(arg, BaseModel):
+            return arg
+    return annotation
+
+
+def format_validation_error(exc: ValidationError, model: type[BaseModel], prefix: Sequence[str] = ()) -> list[str]:
+    problems = []
+    for err in exc.errors(include_url=False):
+        loc = [str(p) for p in err["loc"]]
+        dotted = ".".join([*prefix, *loc]) or "(top level)"
+        kind = err["type"]
+        if kind == "extra_forbidden":
+            valid = [f for f in _fields_at(model, loc) if f != "name" or not prefix]
+            close = difflib.get_close_matches(loc[-1], valid, n=1, cutoff=0.6)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            listing = f" (valid keys: {', '.join(valid)})" if valid and not close else ""
+            problems.append(f"{dotted}: unknown key{hint}{listing}")
+        elif kind == "missing":
+            problems.append(f"{dotted}: required field is missing")
+        else:
+            found = f", found {_describe(err['input'])}" if "input" in err else ""
+            message = err["msg"]
+            if message.startswith("Value error, "):
+                message = message[len("Value error, ") :]
+            problems.append(f"{dotted}: {message}{found}")
+    return problems
+
+
+def _resolve_plugin(recipe: Recipe, section: Literal["env", "decoder"], kind: registry.PluginKind) -> PluginConfig:
+    plugin_section: PluginSection = getattr(recipe, section)
+    try:
+        cls = registry.load(kind, plugin_section.name)
+    except registry.PluginError as exc:
+        raise RecipeError("recipe", [f"{section}.name: {exc}"]) from None
+    options = dict(plugin_section.model_extra or {})
+    try:
+        return cls.Config.model_validate(options)
+    except ValidationError as exc:
+        raise RecipeError("recipe", format_validation_error(exc, cls.Config, prefix=[section])) from None
+
+
+def resolve_recipe(data: Mapping[str, Any], source: str = "recipe") -> Recipe:
+    """Validate raw recipe data (after extends and overrides) into a :class:`Recipe`."""
+    try:
+        recipe = Recipe.model_validate(data)
+    except ValidationError as exc:
+        raise RecipeError(source, format_validation_error(exc, Recipe)) from None
+    problems: list[str] = []
+    configs: dict[str, PluginConfig] = {}
+    for section, kind in (("env", "env"), ("decoder", "decoder")):
+        try:
+            configs[section] = _resolve_plugin(recipe, section, kind)  # type: ignore[arg-type]
+        except RecipeError as exc:
+            problems.extend(exc.problems)
+    if problems:
+        raise RecipeError(source, problems)
+    recipe._env_config = configs["env"]
+    recipe._decoder_config = configs["decoder"]
+    return recipe
+
+
+def load_recipe(path: str | Path, overrides: Sequence[str] = ()) -> Recipe:
+    """Load, merge ``extends``, apply ``--set`` overrides and validate; raises :class:`RecipeError`."""
+    raw = apply_overrides(load_raw(path), overrides)
+    return resolve_recipe(raw, source=str(path))

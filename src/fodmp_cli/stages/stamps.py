@@ -1,0 +1,153 @@
+"""Stage stamps and cache keys: which recipe sections each stage depends on, and whether its output is current."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from fodmp_cli.artifacts import atomic_write_json, file_sha256
+from fodmp_cli.errors import UserError
+from fodmp_cli.recipe import Recipe
+
+STAMP = "fodmp-stage.json"
+
+
+#: recipe sections (or dotted fields) each stage depends on, besides the stages before it; data.workers is
+#: absent on purpose: the dataset does not depend on how many processes collected it, and horizon.act because
+#: training never reads it (how many steps of each plan run before a replan is the evals' choice)
+STAGE_SECTIONS: dict[str, list[str]] = {
+    "collect": ["seed", "env", "data.path", "data.episodes", "data.keep_failures"],
+    "train-teacher": ["data.val_fraction", "decoder", "horizon.obs", "horizon.pred", "teacher"],
+    "distill": ["distill"],
+}
+
+
+#: the keys stamped before act left the teacher's key (fodmp 0.1.0 up to this change), when that stage depended
+#: on the whole horizon section; a stamp made with any act is as current as one made with the recipe's (see
+#: :func:`earlier_stage_keys`)
+_EARLIER_STAGE_SECTIONS: dict[str, list[str]] = {
+    **STAGE_SECTIONS,
+    "train-teacher": ["data.val_fraction", "decoder", "horizon", "teacher"],
+}
+
+
+#: an eval depends on the policy it scores (teacher or student), the eval section and the execution horizon
+EVAL_SECTIONS = ["eval", "horizon.act"]
+
+
+def _input_files_digest(recipe: Recipe, stage: str) -> str:
+    """Files a stage reads besides the recipe and earlier stages: distill's recorded plan inputs and initialising
+    teacher, by content, so re-making them at the same path re-runs distill (a missing file leaves the key alone;
+    distill refuses it)."""
+    from fodmp_cli.runtime.policy_file import resolve_policy_path
+
+    if stage != "distill":
+        return ""
+    digests = []
+    for name in (recipe.distill.endpoint_observations_file, recipe.distill.init_path):
+        try:  # a file, or a run directory's policy file, as distill reads it
+            digests.append(file_sha256(resolve_policy_path(recipe.path(name))) if name else "")
+        except UserError:
+            digests.append("")
+    return "".join(digests)
+
+
+def stage_keys(recipe: Recipe) -> dict[str, str]:
+    files = {stage: _input_files_digest(recipe, stage) for stage in STAGE_SECTIONS}
+    return _chained_keys(recipe, STAGE_SECTIONS, recipe.resolved(), files)
+
+
+def earlier_stage_keys(recipe: Recipe) -> dict[str, set[str]]:
+    """Each stage's keys as they were computed before act left the teacher's key, for every ``horizon.act`` from 1
+    to ``horizon.pred``: a stamp carrying one of them is current (training never read the act), so upgrading, or
+    changing the act, never retrains or deletes a stage's outputs."""
+    aliases: dict[str, set[str]] = {stage: set() for stage in STAGE_SECTIONS}
+    resolved = recipe.resolved()
+    files = {stage: _input_files_digest(recipe, stage) for stage in STAGE_SECTIONS}  # hashed once, not per act
+    for act in range(1, recipe.horizon.pred + 1):
+        resolved["horizon"]["act"] = act
+        for stage, key in _chained_keys(recipe, _EARLIER_STAGE_SECTIONS, resolved, files).items():
+            aliases[stage].add(key)
+    return aliases
+
+
+def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
+    """The resolved recipe as the stage keys read it: a field added later that is unset (``distill.endpoint_rollouts:
+    None``, ``distill.init_teacher: None``) or at its default (``distill.consistency_weight: 1``) is left out, so
+    adding it changed no stage's key; ``distill.init_teacher``'s fields equal to the teacher's read as unset; and the
+    rollouts' worker count, which no output depends on, is left out too."""
+    view = json.loads(json.dumps(resolved))
+    init = view["distill"].get("init_teacher", None)
+    if init is None:
+        view["distill"].pop("init_teacher", None)
+    else:
+        # An explicit value equal to the teacher's is the default spelled out: it trains the same starting point, so
+        # it reads as unset, and writing it out re-trains and re-distils nothing.
+        teacher = view["teacher"]
+        if init.get("steps") == teacher["steps"]:
+            init["steps"] = None
+        if init.get("dropout") == teacher["network"].get("dropout"):
+            init["dropout"] = None
+    if view["distill"].get("consistency_weight") == 1.0:  # added later; its default is what every earlier run did
+        view["distill"].pop("consistency_weight")
+    rollouts = view["distill"].get("endpoint_rollouts", None)
+    if rollouts is None:
+        view["distill"].pop("endpoint_rollouts", None)
+    else:
+        rollouts.pop("workers", None)
+    return view
+
+
+def _chained_keys(
+    recipe: Recipe, sections_of: dict[str, list[str]], resolved: dict[str, Any], files: dict[str, str]
+) -> dict[str, str]:
+    keys, previous = {}, ""
+    resolved = _key_view(resolved)
+    for stage, sections in sections_of.items():
+        digest = recipe.section_digest(sections, resolved) + files[stage]
+        previous = hashlib.sha256((previous + digest).encode()).hexdigest()
+        keys[stage] = previous
+    return keys
+
+
+def _stamp_path(output: Path) -> Path:
+    # A zarr store is a directory too; the stamp sits beside it so it never touches the store's layout.
+    return output.with_name(output.name + "." + STAMP) if output.suffix == ".zarr" else output / STAMP
+
+
+def read_stamp(output: Path) -> dict[str, Any] | None:
+    path = _stamp_path(output)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _write_stamp(output: Path, key: str, complete: bool, result: dict[str, Any] | None = None) -> None:
+    path = _stamp_path(output)
+    atomic_write_json(path, {"key": key, "complete": complete, "result": result})
+
+
+def _init_teacher_key(init_recipe: Recipe) -> str:
+    # The starting point's recipe is a recipe of its own (no starting point, no rollouts): its train-teacher key.
+    keys = _chained_keys(init_recipe, STAGE_SECTIONS, init_recipe.resolved(), dict.fromkeys(STAGE_SECTIONS, ""))
+    return keys["train-teacher"]
+
+
+def init_teacher_staleness(recipe: Recipe) -> str | None:
+    """Why ``distill.init_teacher``'s run directory is not this recipe's starting point, as its stage stamp tells, or
+    None: its training did not finish, or it was trained for other settings (the key reads the recipe's text, so
+    another spelling of the same ``run_dir`` reads as other settings too). A directory without a stamp was made
+    outside ``fodmp run`` and is taken as it is, as ``distill.init_from`` is (``fodmp distill``)."""
+    init_recipe = recipe.init_teacher_recipe()
+    run_dir = init_recipe.path(init_recipe.teacher.run_dir)
+    stamp = read_stamp(run_dir)
+    if stamp is None:
+        return None
+    if not stamp.get("complete"):
+        return f"its training did not finish, its stage stamp says ({_stamp_path(run_dir)})"
+    if stamp.get("key") != _init_teacher_key(init_recipe):
+        return f"its stage stamp says it was trained for other settings ({_stamp_path(run_dir)})"
+    return None

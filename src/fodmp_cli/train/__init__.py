@@ -1,0 +1,1 @@
+"""Training: the one training loop, checkpoints, the training data, and the teacher's and distillation's tasks."""
