@@ -6,17 +6,16 @@ Exit codes: 0 success, 1 failure at run time, 2 bad input (usage, recipe, file).
 
 from __future__ import annotations
 
-import json
-import sys
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
-import yaml
 
 from fodmp_cli import __version__, registry
 from fodmp_cli.commands import register_all
 from fodmp_cli.commands.options import JsonFlag, RecipeArg, SetFlag
+from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import StageError, UserError
+from fodmp_cli.process_exit import exit_process
 from fodmp_cli.recipe import load_recipe
 
 app = typer.Typer(
@@ -26,17 +25,6 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-
-
-def emit(data: Any, as_json: bool, text: str | None = None) -> None:
-    """Print a result: JSON on request, else ``text`` (or YAML of the data)."""
-    if as_json:
-        sys.stdout.write(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    else:
-        sys.stdout.write(text if text is not None else yaml.safe_dump(data, sort_keys=False))
-        if text is not None and not text.endswith("\n"):
-            sys.stdout.write("\n")
-    sys.stdout.flush()
 
 
 def _version_callback(value: bool) -> None:
@@ -121,7 +109,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def console() -> None:
     """The ``fodmp`` command: :func:`main`, then the process ends with its exit code (see ``process_exit``)."""
-    from fodmp_cli.process_exit import exit_process
 
     exit_process(main())
 

@@ -7,6 +7,7 @@ from typing import Annotated, Any
 import typer
 
 from fodmp_cli.commands.options import JsonFlag, QuietFlag, RecipeArg, SetFlag
+from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import UserError
 
 
@@ -45,7 +46,7 @@ def collect_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Run the env's scripted expert and store successful episodes in a zarr replay buffer."""
-    from fodmp_cli.cli import emit  # cli imports this module while registering commands
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.stages.collect import collect
 

@@ -8,9 +8,11 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from fodmp_cli.commands.options import JsonFlag, QuietFlag
+from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import UserError
 
 if TYPE_CHECKING:
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.data.replay_buffer import ReplayBuffer
 
 dataset_app = typer.Typer(
@@ -21,6 +23,7 @@ PathArg = Annotated[Path, typer.Argument(help="dataset (zarr directory store)", 
 
 
 def _open(path: Path) -> ReplayBuffer:
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.data.replay_buffer import ReplayBuffer, ReplayBufferError
 
     try:
@@ -32,7 +35,7 @@ def _open(path: Path) -> ReplayBuffer:
 @dataset_app.command("info")
 def info_command(path: PathArg, as_json: JsonFlag = False) -> None:
     """Episodes, steps, success, per-key shape/dtype/range and the env that recorded the dataset."""
-    from fodmp_cli.cli import emit
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.data.summary import describe, describe_text
 
     info = describe(_open(path))
@@ -54,7 +57,7 @@ def render_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Replay one recorded episode through its env plugin into a GIF or MP4."""
-    from fodmp_cli.cli import emit
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.data.render import VIDEO_SUFFIXES, render_episode
     from fodmp_cli.progress import ProgressBar
 

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from fodmp_cli.commands.options import DeviceFlag, JsonFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
+from fodmp_cli.commands.output import emit
 
 
 def distill_command(
@@ -27,7 +28,7 @@ def distill_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Consistency-distill the teacher into a one-step student (FODMP; ManiCM-style with the chunk decoder)."""
-    from fodmp_cli.cli import emit
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.stages.distill import distill
 

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from fodmp_cli.commands.options import JsonFlag, QuietFlag
+from fodmp_cli.commands.output import emit
 
 
 def eval_command(
@@ -52,7 +53,7 @@ def eval_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Closed-loop rollouts on seeds disjoint from training: success, score, latency, smoothness."""
-    from fodmp_cli.cli import emit
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.runtime.policy_file import read_policy_metadata, resolve_policy_path
     from fodmp_cli.stages.evaluate import evaluate
 

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from fodmp_cli.commands.options import JsonFlag
+from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import UserError
 
 export_app = typer.Typer(
@@ -24,7 +25,7 @@ def export_safetensors_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Weights, normalizer statistics and every bit of metadata in one file, with a digest of its tensors."""
-    from fodmp_cli.cli import emit
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.stages.export import export_safetensors
 
     if out is None:
@@ -42,7 +43,7 @@ def inspect_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Print a model file's metadata after checking its format version and tensor digest."""
-    from fodmp_cli.cli import emit
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.stages.export import inspect_model, inspect_text
 
     report = inspect_model(model)

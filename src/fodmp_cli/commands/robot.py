@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from fodmp_cli.commands.options import JsonFlag, QuietFlag, RecipeArg, SetFlag
+from fodmp_cli.commands.output import emit
 from fodmp_cli.commands.serve import (
     ConnectFlag,
     KeyFlag,
@@ -105,8 +106,8 @@ def robot_command(
 
     Endpoint, key and TLS default to the recipe's serve section (connect, else its listen endpoints).
     """
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli import registry
-    from fodmp_cli.cli import emit
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.runtime.policy import act_steps_for
     from fodmp_cli.serve.robot import Robot, RobotSettings

@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from fodmp_cli.commands.options import DeviceFlag, JsonFlag, QuietFlag, RecipeArg, SetFlag
+from fodmp_cli.commands.output import emit
 
 
 def run_command(
@@ -15,7 +16,7 @@ def run_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Chain collect, train-teacher, distill and eval; stages whose inputs did not change are skipped."""
-    from fodmp_cli.cli import emit
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.stages.run import run_pipeline
 

@@ -14,6 +14,7 @@ from typing import Annotated, Any
 import typer
 
 from fodmp_cli.commands.options import JsonFlag, QuietFlag
+from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import StageError, UserError
 
 ZenohFlag = Annotated[bool, typer.Option("--zenoh", help="talk over zenoh (the only transport; required)")]
@@ -70,8 +71,8 @@ def serve_command(
 
     Runs until SIGINT or SIGTERM, then undeclares everything, closes the session and prints what it served.
     """
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.artifacts import file_sha256
-    from fodmp_cli.cli import emit
     from fodmp_cli.runtime.policy import Policy
     from fodmp_cli.runtime.policy_file import resolve_policy_path
     from fodmp_cli.serve.server import PolicyServer

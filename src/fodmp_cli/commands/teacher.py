@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from fodmp_cli.commands.options import DeviceFlag, JsonFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
+from fodmp_cli.commands.output import emit
 
 
 def train_teacher_command(
@@ -24,7 +25,7 @@ def train_teacher_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Train the multi-step diffusion teacher: MPD with a ProDMP/B-spline decoder, DP with the chunk decoder."""
-    from fodmp_cli.cli import emit
+    # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.stages.teacher import train_teacher
 

@@ -26,6 +26,7 @@ from typing import Any
 from fodmp_cli.data import episode_codec
 from fodmp_cli.data.rollout import EpisodeResult, EpisodeRunner, build_plugin
 from fodmp_cli.registry import PluginError
+from fodmp_cli.threads import set_threads  # torch is already imported through fodmp_cli.api
 
 #: thread-pool variables set for workers (unless the user set them), so W workers on C cores do not
 #: each start C BLAS/OpenMP threads
@@ -54,7 +55,6 @@ def _worker_main(conn: multiprocessing.connection.Connection, env_name: str, thr
     """A collect worker: answers ``configure``, ``attempt`` and ``stop`` messages until stopped."""
     # Ctrl-C reaches the whole process group; the parent decides what happens and closes the workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from fodmp_cli.threads import set_threads  # torch is already imported through fodmp_cli.api
 
     set_threads(threads)
     runner: EpisodeRunner | None = None

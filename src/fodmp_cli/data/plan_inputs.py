@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError, safe_open
 
 from fodmp_cli.artifacts import atomic_save_safetensors
 from fodmp_cli.errors import UserError
@@ -37,7 +38,6 @@ def save_plan_inputs(path: Path, rows: Sequence[Mapping[str, Any]], meta: Mappin
 
 def load_plan_inputs(path: Path, obs_steps: int, obs_dim: int, dof: int) -> tuple[dict[str, torch.Tensor], dict]:
     """Read a plan-inputs file and check it fits a policy with these shapes; UserError names what is wrong."""
-    from safetensors import SafetensorError, safe_open
 
     if not path.is_file():
         raise UserError(f"{path}: plan-inputs file not found (write one with `fodmp eval RUN --record-inputs FILE`)")

@@ -7,6 +7,8 @@ import uuid
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
+import imageio.v2 as iio2
+import imageio.v3 as iio
 import numpy as np
 from pydantic import ValidationError
 
@@ -64,8 +66,6 @@ def _checked(frames: Iterable[np.ndarray], plugin: EnvPlugin) -> Iterator[np.nda
 
 def write_video(frames: Iterable[np.ndarray], out: Path, fps: float) -> int:
     """Write frames to ``out`` (.gif via pillow, .mp4 via ffmpeg) atomically; returns the frame count."""
-    import imageio.v2 as iio2
-    import imageio.v3 as iio
 
     suffix = out.suffix.lower()
     if suffix not in VIDEO_SUFFIXES:

@@ -12,9 +12,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from fodmp_cli.api import Decoder
+from fodmp_cli import registry
+from fodmp_cli.api import Decoder, TimeGrid
 from fodmp_cli.models.diffusion import Level, Preconditioning, sample_ode
-from fodmp_cli.models.nets import NetShapes
+from fodmp_cli.models.nets import NetShapes, build_network
 
 
 class TrajectoryDenoiser(nn.Module):
@@ -90,9 +91,6 @@ class TrajectoryDenoiser(nn.Module):
 
 def build_denoiser(model_meta: dict) -> TrajectoryDenoiser:
     """Rebuild a denoiser from the ``model`` block of policy metadata (also used to create one for training)."""
-    from fodmp_cli import registry
-    from fodmp_cli.api import TimeGrid
-    from fodmp_cli.models.nets import build_network
 
     decoder_cls = registry.load_decoder(model_meta["decoder"]["name"])
     grid = TimeGrid(dt=float(model_meta["grid"]["dt"]), steps=int(model_meta["grid"]["steps"]))

@@ -19,6 +19,10 @@ import torch
 
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.errors import UserError
+from fodmp_cli.models.denoiser import build_denoiser
+from fodmp_cli.models.diffusion import network_calls, sampler_sigmas
+from fodmp_cli.models.student import build_student
+from fodmp_cli.runtime.fused import fuse_policy_model
 from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata
 
 if TYPE_CHECKING:
@@ -97,7 +101,6 @@ def sampler_network_calls(kind: str, sampler: Mapping[str, Any]) -> int:
     if kind == "student":
         per_step = 2 if sampler.get("noise") == "teacher_estimate" else 1
         return per_step * int(sampler["steps"])
-    from fodmp_cli.models.diffusion import network_calls
 
     return network_calls(int(sampler["steps"]), sampler["solver"])
 
@@ -121,8 +124,6 @@ class Policy:
         act_steps: int | None = None,
         fused: bool = True,
     ) -> None:
-        from fodmp_cli.models.denoiser import build_denoiser
-        from fodmp_cli.runtime.fused import fuse_policy_model
 
         self.meta = meta
         self.kind = meta["kind"]
@@ -132,8 +133,6 @@ class Policy:
         if self.kind == "teacher":
             self.model = build_denoiser(meta["model"])
         elif self.kind == "student":
-            from fodmp_cli.models.student import build_student
-
             self.model = build_student(meta["model"])
         else:
             raise UserError(f"policy kind {self.kind!r} is not known (expected teacher or student)")
@@ -243,7 +242,6 @@ class Policy:
         )
 
     def _teacher_sigmas(self) -> torch.Tensor:
-        from fodmp_cli.models.diffusion import sampler_sigmas
 
         if not hasattr(self, "_sigmas"):
             self._sigmas = sampler_sigmas(self.sampler)

@@ -14,13 +14,12 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file
 
 from fodmp_cli import __version__
 from fodmp_cli.artifacts import atomic_save_safetensors
 from fodmp_cli.errors import UserError
-
 
 POLICY_FORMAT_VERSION = 1
 METADATA_KEY = "fodmp"
@@ -66,7 +65,6 @@ def save_policy(path: Path, tensors: Mapping[str, torch.Tensor], meta: Mapping[s
 
 def read_policy_metadata(path: Path) -> dict[str, Any]:
     """The JSON metadata of a policy file; UserError for anything that is not a readable fodmp policy."""
-    from safetensors import safe_open
 
     path = Path(path)
     if not path.is_file():

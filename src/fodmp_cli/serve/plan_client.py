@@ -14,6 +14,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import zenoh
+
 from fodmp_cli.serve import wire
 
 
@@ -49,7 +51,6 @@ class PlanClient:
         self._querier = session.declare_querier(f"{key}/plan", timeout=timeout_s)
 
     def send(self, sent: SentRequest, payload: bytes) -> None:
-        import zenoh
 
         answered = False
 

@@ -11,6 +11,7 @@ Every request is answered: a plan, or an ``error`` frame through ``reply_err`` s
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
 import threading
 import time
@@ -20,7 +21,9 @@ from typing import Any
 
 import numpy as np
 import torch
+import zenoh
 
+from fodmp_cli.errors import StageError
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.zenoh_config import ZenohSettings, check_key_prefix, open_session
 
@@ -191,11 +194,6 @@ class PolicyServer:
     def start(self, ready_timeout: float = 60.0) -> PolicyServer:
         """Open the session, declare ``plan`` and ``info``, warm the worker up, then declare ``alive``:
         the token means the node answers at full speed (requests sent earlier wait in the queue)."""
-        import json
-
-        import zenoh
-
-        from fodmp_cli.errors import StageError
 
         self._session = open_session(self.zenoh_settings, "server")
         try:

@@ -13,7 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from fodmp_cli.errors import UserError
+import zenoh
+
+from fodmp_cli.errors import StageError, UserError
 
 if TYPE_CHECKING:
     import zenoh
@@ -131,7 +133,6 @@ def _check_tls(tls: TlsSettings, role: Role) -> dict[str, object]:
 
 def build_config(settings: ZenohSettings, role: Role) -> zenoh.Config:
     """A checked ``zenoh.Config`` for a policy node (``server``) or a robot (``client``)."""
-    import zenoh
 
     if settings.mode is not None and settings.mode not in MODES:
         raise UserError(f"--mode {settings.mode!r}: expected one of {', '.join(MODES)}")
@@ -176,9 +177,6 @@ def build_config(settings: ZenohSettings, role: Role) -> zenoh.Config:
 
 def open_session(settings: ZenohSettings, role: Role) -> zenoh.Session:
     """``zenoh.open`` with a message naming the endpoints when it fails (port taken, bad certificate ...)."""
-    import zenoh
-
-    from fodmp_cli.errors import StageError
 
     config = build_config(settings, role)
     try:

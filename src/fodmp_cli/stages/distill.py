@@ -32,15 +32,19 @@ from typing import Any
 
 import torch
 
-from fodmp_cli.artifacts import atomic_write_json, manifest
+from fodmp_cli.artifacts import atomic_write_json, file_sha256, manifest
 from fodmp_cli.data.normalizer import Normalizer
+from fodmp_cli.data.plan_inputs import load_plan_inputs
 from fodmp_cli.errors import UserError
 from fodmp_cli.models.denoiser import build_denoiser
 from fodmp_cli.models.student import ConsistencyStudent, build_student, student_model_meta
 from fodmp_cli.recipe import Recipe
-from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata, save_policy
+from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata, resolve_policy_path, save_policy
+from fodmp_cli.stages.metadata import policy_meta
 from fodmp_cli.stages.stamps import init_teacher_staleness
+from fodmp_cli.train.data import load_training_data
 from fodmp_cli.train.distill_task import ConsistencyDistillationTask, _noise_name, distill_emas
+from fodmp_cli.train.loop import train, train_settings
 
 
 def _endpoint_pool(
@@ -48,8 +52,6 @@ def _endpoint_pool(
 ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """``distill.endpoint_observations`` read, checked against the teacher and normalized like its windows; also
     what the student's metadata records of the file (its hash, and its episode seeds, which are training seeds now)."""
-    from fodmp_cli.artifacts import file_sha256
-    from fodmp_cli.data.plan_inputs import load_plan_inputs
 
     model = teacher_meta["model"]
     path = recipe.path(str(recipe.distill.endpoint_observations_file))
@@ -100,8 +102,6 @@ def _initialise_from(
     """Load ``distill.init_from``'s parameter network into the student's, after checking that its weights mean the
     same thing: a teacher of the student's network, decoder, horizon and normalized space. Returns what the
     student's metadata records of it."""
-    from fodmp_cli.artifacts import file_sha256
-    from fodmp_cli.runtime.policy_file import resolve_policy_path
 
     try:
         path = resolve_policy_path(target)
@@ -142,10 +142,6 @@ def distill(
     device: str = "auto",
     quiet: bool = False,
 ) -> dict[str, Any]:
-    from fodmp_cli.runtime.policy_file import resolve_policy_path
-    from fodmp_cli.stages.metadata import policy_meta
-    from fodmp_cli.train.data import load_training_data
-    from fodmp_cli.train.loop import train, train_settings
 
     cfg = recipe.distill
     if cfg.variant == "paper" and cfg.paper_inference_noise == "standard_normal" and cfg.inference_steps > 1:

@@ -21,6 +21,7 @@ from fodmp_cli import registry
 from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.data.plan_inputs import save_plan_inputs
 from fodmp_cli.errors import UserError
+from fodmp_cli.progress import ProgressBar
 from fodmp_cli.reports import override_report_name
 from fodmp_cli.runtime.episode import run_episode
 from fodmp_cli.runtime.metrics import wilson_interval
@@ -91,7 +92,6 @@ def evaluate(
     count and ``act_steps`` how many steps of each plan run before a replan (the report then goes to
     ``RUN_DIR/eval-steps{N}.json``, ``eval-act{A}.json`` or ``eval-steps{N}-act{A}.json``, never over the stage's
     ``eval.json``); ``record_inputs`` writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`)."""
-    from fodmp_cli.progress import ProgressBar
 
     policy_path = resolve_policy_path(target)
     meta = read_policy_metadata(policy_path)

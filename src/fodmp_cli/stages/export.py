@@ -17,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from fodmp_cli import __version__
 from fodmp_cli.artifacts import file_sha256
 from fodmp_cli.errors import UserError
+from fodmp_cli.runtime.policy import Policy
 from fodmp_cli.runtime.policy_file import (
     load_policy_tensors,
     read_policy_metadata,
@@ -41,7 +43,6 @@ def _manifest(run_dir: Path | None) -> dict[str, Any]:
 
 def smoke_plan(path: Path) -> float:
     """Load ``path`` as a Policy and plan once from a neutral input; returns the plan's compute ms."""
-    from fodmp_cli.runtime.policy import Policy
 
     policy = Policy.from_file(path)
     obs = np.zeros((policy.obs_steps, policy.obs_dim))
@@ -134,7 +135,6 @@ def inspect_model(path: Path) -> dict[str, Any]:
 
 def inspect_text(report: dict[str, Any]) -> str:
     """A readable summary followed by the full metadata as YAML."""
-    import yaml
 
     meta = report["metadata"]
     horizon = meta.get("horizon", {})

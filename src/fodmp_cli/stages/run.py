@@ -21,9 +21,13 @@ from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
+from fodmp_cli import registry
 from fodmp_cli.artifacts import atomic_write_json
 from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import Recipe
+from fodmp_cli.stages.collect import collect
+from fodmp_cli.stages.distill import distill
+from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
 from fodmp_cli.stages.stamps import (
     EVAL_SECTIONS,
     _init_teacher_key,
@@ -33,6 +37,7 @@ from fodmp_cli.stages.stamps import (
     read_stamp,
     stage_keys,
 )
+from fodmp_cli.stages.teacher import train_teacher
 
 
 def _log(message: str, quiet: bool) -> None:
@@ -94,7 +99,6 @@ def record_rollouts_stage(
 ) -> tuple[dict[str, Any], str]:
     """The ``distill.endpoint_rollouts`` stage: the teacher's closed loop at the recipe's act and episode length, on
     the rollouts' seeds, recording every plan's inputs for the endpoint term (``fodmp run``, ``methods.py``)."""
-    from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
 
     rollouts = recipe.distill.endpoint_rollouts
     assert rollouts is not None
@@ -127,7 +131,6 @@ def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[
     """The ``distill.init_teacher`` stage: the student's starting point, trained as the recipe's teacher would be
     with :meth:`Recipe.init_teacher_recipe`'s section, keyed as that recipe's train-teacher (``fodmp run``,
     ``methods.py``)."""
-    from fodmp_cli.stages.teacher import train_teacher
 
     init_recipe = recipe.init_teacher_recipe()
     run_dir = init_recipe.path(init_recipe.teacher.run_dir)
@@ -144,11 +147,6 @@ def train_init_teacher_stage(recipe: Recipe, device: str, quiet: bool) -> tuple[
 
 
 def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> dict[str, Any]:
-    from fodmp_cli import registry
-    from fodmp_cli.stages.collect import collect
-    from fodmp_cli.stages.distill import distill
-    from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
-    from fodmp_cli.stages.teacher import train_teacher
 
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
     if plugin.suite():

@@ -10,6 +10,7 @@ from typing import Any
 from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import Recipe
+from fodmp_cli.runtime.policy_file import resolve_policy_path
 
 STAMP = "fodmp-stage.json"
 
@@ -41,7 +42,6 @@ def _input_files_digest(recipe: Recipe, stage: str) -> str:
     """Files a stage reads besides the recipe and earlier stages: distill's recorded plan inputs and initialising
     teacher, by content, so re-making them at the same path re-runs distill (a missing file leaves the key alone;
     distill refuses it)."""
-    from fodmp_cli.runtime.policy_file import resolve_policy_path
 
     if stage != "distill":
         return ""

@@ -21,7 +21,7 @@ from fodmp_cli.recipe import Recipe
 from fodmp_cli.runtime.policy_file import save_policy
 from fodmp_cli.stages.metadata import policy_meta, teacher_model_meta
 from fodmp_cli.train.data import load_training_data
-from fodmp_cli.train.loop import train_settings
+from fodmp_cli.train.loop import train, train_settings
 from fodmp_cli.train.teacher_task import DenoisingTask
 
 if TYPE_CHECKING:
@@ -40,7 +40,6 @@ def train_teacher(
 ) -> dict[str, Any]:
     """Train ``recipe.teacher``; ``stage`` names it in the manifest (``train-init-teacher`` for a student's
     starting point, :meth:`Recipe.init_teacher_recipe`)."""
-    from fodmp_cli.train.loop import train
 
     cfg = recipe.teacher
     store = data_path or recipe.path(recipe.data.path)

@@ -11,6 +11,7 @@ from fodmp_cli.api import EnvPlugin, EnvSpec
 from fodmp_cli.artifacts import tree_sha256
 from fodmp_cli.data.episodes import episode_arrays, fit_normalizer, normalize_episode
 from fodmp_cli.data.normalizer import Normalizer
+from fodmp_cli.data.replay_buffer import ReplayBuffer
 from fodmp_cli.data.windows import Windows, build_windows, split_episodes
 from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import Recipe
@@ -34,7 +35,6 @@ class TrainingData:
 
 def load_training_data(recipe: Recipe, store_path: Path, normalizer: Normalizer | None = None) -> TrainingData:
     """Read the dataset, split by episode, normalize with training statistics and cut windows."""
-    from fodmp_cli.data.replay_buffer import ReplayBuffer
 
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
     if plugin.suite():

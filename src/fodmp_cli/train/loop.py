@@ -24,7 +24,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, Protocol
+from typing import IO, Any, Protocol
 
 import numpy as np
 import torch
@@ -39,9 +39,6 @@ from fodmp_cli.process_exit import mark_process_group_used
 from fodmp_cli.progress import ProgressBar
 from fodmp_cli.recipe import DistillSection, TeacherSection
 from fodmp_cli.train.checkpoint import Checkpoint, CheckpointStore, cpu_tensors, read_weights
-
-if TYPE_CHECKING:
-    from fodmp_cli.train.loop import TrainSettings
 
 #: name of the evaluation/export EMA in checkpoints and in the ``emas`` a task's loss receives
 EMA = "ema"
@@ -840,7 +837,6 @@ def train_settings(
     cfg: TeacherSection | DistillSection, steps: int | None, seed: int, extra_emas: dict[str, float] | None = None
 ) -> TrainSettings:
     """The training loop's settings from a teacher or distill recipe section (``steps`` overrides)."""
-    from fodmp_cli.train.loop import TrainSettings
 
     return TrainSettings(
         steps=steps or cfg.steps,
