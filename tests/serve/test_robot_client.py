@@ -19,8 +19,10 @@ from fodmp_cli.artifacts import file_sha256
 from fodmp_cli.cli import main
 from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.recipe import load_recipe
+from fodmp_cli.runtime.episode import run_episode
 from fodmp_cli.runtime.executor import ActivePlan, PlanExecutor
-from fodmp_cli.runtime.policy import Policy, RecedingHorizonController
+from fodmp_cli.runtime.plan_source import InProcessPlanSource
+from fodmp_cli.runtime.policy import Policy
 from fodmp_cli.serve.robot import Robot, RobotSettings, request_seed
 from fodmp_cli.serve.server import PolicyServer
 from fodmp_cli.serve.zenoh_config import ZenohSettings
@@ -64,7 +66,7 @@ def make_robot(endpoint: str, **overrides: Any) -> Robot:
 def eval_controller_commands(
     student: Path, seed: int, steps: int, act_steps: int | None = None
 ) -> tuple[list[np.ndarray], list[int]]:
-    """What fodmp eval's RecedingHorizonController commands in one episode, with the robot's per-request seeds."""
+    """What fodmp eval's executor commands in one episode, with the robot's per-request seeds."""
     recipe = load_recipe(RECIPE)
     plugin = registry.load_env(recipe.env.name)(recipe.env_config)
     policy = Policy.from_file(student, act_steps=act_steps)
@@ -76,21 +78,20 @@ def eval_controller_commands(
         return plan(*args)
 
     policy.plan = seeded_plan  # type: ignore[method-assign]
-    controller = RecedingHorizonController(policy, plugin, policy.meta["action_mapping"]["initial_state"])
+    executor = PlanExecutor(
+        plugin,
+        obs_steps=policy.obs_steps,
+        act_steps=policy.act_steps,
+        pred_steps=policy.pred_steps,
+        dt=policy.dt,
+        initial_state=policy.meta["action_mapping"]["initial_state"],
+    )
     env = plugin.make_env()
     try:
-        obs, info = env.reset(seed=seed)
-        record = plugin.record(obs, info)
-        controller.reset(record)
-        for _ in range(steps):
-            obs, _, terminated, truncated, info = env.step(controller.act(record))
-            record = plugin.record(obs, info)
-            controller.observe(record)
-            if terminated or truncated:
-                break
+        run_episode(env, plugin, executor, InProcessPlanSource(policy), seed, steps)
     finally:
         env.close()
-    return controller.stats.commanded, controller.stats.seams
+    return executor.trace.commanded, executor.trace.seams
 
 
 def test_lockstep_robot_executes_exactly_what_the_eval_controller_would(endpoint: str, student: Path) -> None:

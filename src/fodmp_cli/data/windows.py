@@ -1,11 +1,11 @@
 """Windowed training samples from recorded episodes: observation history, future trajectory, (y0, dy0).
 
-Timing convention (shared with the controller in ``policy.py``, so training and execution agree): at env
+Timing convention (shared with the executor in ``runtime/executor.py``, so training and execution agree): at env
 step ``i`` the policy sees observations ``i-T_obs+1 .. i`` and plans from the previously *commanded*
 trajectory point ``y0 = traj[i-1]`` with ``dy0 = (traj[i-1] - traj[i-2]) / dt`` (MPD's choice). The plan's
 points at ``dt, 2dt, ..., T_pred dt`` are the targets ``traj[i], ..., traj[i+T_pred-1]``; the first is
 executed at step ``i``. Before the first command of an episode the measured initial state stands in for
-``traj[-1]`` (and ``traj[-2]``), exactly as the controller does at reset.
+``traj[-1]`` (and ``traj[-2]``), exactly as the executor does at reset.
 
 Padding at episode edges follows Diffusion Policy: observations repeat the first step, trajectories
 repeat the last step.

@@ -6,11 +6,9 @@ from typing import Any
 
 import numpy as np
 
+from fodmp_cli.runtime.executor import PlanExecutor
 from fodmp_cli.runtime.metrics import smoothness
-from fodmp_cli.runtime.policy import (
-    Policy,
-    RecedingHorizonController,
-)
+from fodmp_cli.runtime.plan_source import PlanSource
 
 
 class EpisodeOutcome:
@@ -39,31 +37,37 @@ class EpisodeOutcome:
 
 
 def run_episode(
-    policy: Policy, plugin: Any, env: Any, seed: int, max_steps: int, record_inputs: bool = False
+    env: Any, plugin: Any, executor: PlanExecutor, source: PlanSource, seed: int, max_steps: int
 ) -> dict[str, Any]:
-    initial_state = policy.meta["action_mapping"]["initial_state"]
-    controller = RecedingHorizonController(policy, plugin, initial_state, record_inputs=record_inputs)
-    policy.reseed(seed)
+    """One episode from ``env.reset(seed=seed)``: every tick, plans that arrived go to the executor, a request
+    goes out when the plan in force has run its ``act`` steps, and the executor commands the tick."""
     obs, info = env.reset(seed=seed)
     record = plugin.record(obs, info)
-    controller.reset(record)
+    executor.reset(record)
+    source.begin_episode(seed, record, executor)
     outcome = EpisodeOutcome(plugin, info)
-    for step in range(max_steps):
-        action = controller.act(record)
+    held = 0
+    lead = source.lead_ticks
+    for tick in range(max_steps):
+        source.before_tick(tick, executor)
+        if executor.needs_plan(tick, lead) and source.can_request(tick):
+            *inputs, start_tick = executor.request_state(record, tick, lead)
+            source.request(tick, start_tick, tuple(inputs), executor)  # type: ignore[arg-type]
+        action, was_held = executor.command(tick, record)
+        held += was_held
+        source.after_command(tick, executor)
         obs, _, terminated, truncated, info = env.step(action)
         record = plugin.record(obs, info)
-        controller.observe(record)
-        outcome.update(info, step + 1)
+        executor.observe(record)
+        outcome.update(info, tick + 1)
         if terminated or truncated:
             break
-    commanded = np.asarray(controller.stats.commanded)
-    result = {
+    trace = executor.trace
+    return {
         "seed": seed,
         **outcome.as_dict(),
-        "plan_ms": controller.stats.plan_ms,
-        "smoothness": smoothness(commanded, controller.stats.seams, policy.dt),
+        "held_ticks": held,
+        "plans_used": len(trace.seams),
+        "smoothness": smoothness(np.asarray(trace.commanded), trace.seams, executor.dt),
+        **source.episode_summary(),
     }
-    if record_inputs:
-        inputs = controller.stats.plan_inputs
-        result["plan_inputs"] = [{"obs": o.tolist(), "y0": y.tolist(), "dy0": d.tolist()} for o, y, d in inputs]
-    return result

@@ -1,4 +1,10 @@
-"""The robot side of receding-horizon control: observation window, commanded state, time-indexed plans."""
+"""Receding-horizon execution, the one executor of fodmp eval and fodmp robot: observation window, commanded
+state, time-indexed plans, seams and the trace.
+
+Commanded state follows the training convention (``data/windows.py``): ``y0`` is the last commanded point and
+``dy0`` its finite-difference velocity, so a plan starts where the previous one left the robot; that is what keeps
+ProDMP plans continuous across seams. Plans come from a :mod:`~fodmp_cli.runtime.plan_source`.
+"""
 
 from __future__ import annotations
 
@@ -32,7 +38,7 @@ class EpisodeTrace:
 
 
 class PlanExecutor:
-    """The robot side of receding-horizon control: observation window, commanded state, time-indexed plans.
+    """Executes ``act`` steps of each plan, then the next plan takes over, from the commanded (or measured) state.
 
     A plan covers ticks ``start_tick .. start_tick + pred - 1``; at tick ``t`` its point ``t - start_tick``
     is commanded. A request may name a start ``lead`` ticks ahead: its ``y0, dy0`` are then the commanded

@@ -1,16 +1,14 @@
-"""Policy (observation history -> Plan) and the receding-horizon controller that executes plans.
-
-A :class:`Policy` is built from a policy file alone (see ``artifacts.py``); teacher and student files
-share this interface, so evaluation, export and serving never care which one they hold.
+"""Policy: an observation history and the initial state in, a decoded plan out, built from a policy file alone
+(``policy_file.py``). Teacher and student files share this interface, so evaluation, export and serving never
+care which one they hold.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -268,63 +266,3 @@ class Policy:
                     limit = f"{_FLOAT32_MAX:.3g}"
                     raise ValueError(f"{name} hold values beyond float32's range (|x| > {limit}), which plans use")
         return condition
-
-
-@dataclass
-class ControllerStats:
-    """What one executed episode looked like from the controller's side."""
-
-    plan_ms: list[float] = field(default_factory=list)
-    commanded: list[np.ndarray] = field(default_factory=list)
-    seams: list[int] = field(default_factory=list)  # indices into ``commanded`` where a new plan began
-    #: ``(obs_history, y0, dy0)`` of every plan, in env units, where the controller records them
-    plan_inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
-
-
-class RecedingHorizonController:
-    """Executes ``act`` steps of each plan, then replans from the commanded (or measured) state.
-
-    Commanded state follows the training convention (``data/windows.py``): ``y0`` is the last commanded
-    point and ``dy0`` its finite-difference velocity, so a plan always starts where the previous one
-    left the robot; that is what keeps ProDMP plans continuous across seams.
-    """
-
-    def __init__(self, policy: Policy, plugin: Any, initial_state: str, record_inputs: bool = False) -> None:
-        self.policy = policy
-        self.plugin = plugin
-        self.initial_state = initial_state
-        self.record_inputs = record_inputs
-        self.obs_key = plugin.spec().obs_key
-
-    def reset(self, record: Mapping[str, np.ndarray]) -> None:
-        first = np.asarray(record[self.obs_key], dtype=np.float64).reshape(-1)
-        self.history: deque[np.ndarray] = deque([first] * self.policy.obs_steps, maxlen=self.policy.obs_steps)
-        self.y_prev, self.dy_prev = (
-            np.asarray(a, dtype=np.float64) for a in self.plugin.measured_trajectory_state(record)
-        )
-        self.plan: Plan | None = None
-        self.index = 0
-        self.stats = ControllerStats()
-
-    def observe(self, record: Mapping[str, np.ndarray]) -> None:
-        self.history.append(np.asarray(record[self.obs_key], dtype=np.float64).reshape(-1))
-
-    def act(self, record: Mapping[str, np.ndarray]) -> np.ndarray:
-        if self.plan is None or self.index >= self.policy.act_steps:
-            if self.initial_state == "measured":
-                y0, dy0 = self.plugin.measured_trajectory_state(record)
-            else:
-                y0, dy0 = self.y_prev, self.dy_prev
-            inputs = (np.stack(self.history), np.asarray(y0, np.float64), np.asarray(dy0, np.float64))
-            self.plan = self.policy.plan(*inputs)
-            if self.record_inputs:
-                self.stats.plan_inputs.append(inputs)
-            self.stats.plan_ms.append(self.plan.compute_ms)
-            self.stats.seams.append(len(self.stats.commanded))
-            self.index = 0
-        pos, vel = self.plan.pos[self.index], self.plan.vel[self.index]
-        self.index += 1
-        self.dy_prev = (pos - self.y_prev) / self.policy.dt
-        self.y_prev = pos
-        self.stats.commanded.append(pos)
-        return np.asarray(self.plugin.action_from_plan(pos, vel, record))

@@ -4,19 +4,18 @@ Sim time follows the wall clock: tick ``k`` of an episode is due ``k * control_d
 seconds after the episode's first plan arrived. Plan requests never block the control loop: they go out
 through a zenoh querier with callbacks, and replies land in an inbox the loop drains at every tick.
 
-Execution mirrors :class:`fodmp_cli.policy.RecedingHorizonController` (same observation window, same
-commanded ``y0, dy0`` bookkeeping, a new plan every ``act`` ticks) with what real time forces: a plan is
-indexed by the ticks elapsed since the tick it starts at, and the robot never waits for the network. A
-request names its plan's start ``lead_ticks`` ahead (default 1) and carries the commanded state the
-robot will have reached by then, which it knows because the plan in force is deterministic; a reply
-within that lead takes over at its first point, continuous in position and velocity like an eval seam,
-a later one at the point for the current tick. The newest plan wins; a reply not newer than the plan in
-force is discarded as stale, one whose horizon has already passed as expired. When no plan covers the
-tick (server absent, slow or dead) the robot holds the last commanded position at zero velocity through
-``plugin.action_from_plan`` and keeps retrying.
+Execution is ``fodmp eval``'s: the one executor (:class:`~fodmp_cli.runtime.executor.PlanExecutor`) on the one
+episode loop (:func:`~fodmp_cli.runtime.episode.run_episode`), this robot being the loop's plan source, with what
+real time forces: a plan is indexed by the ticks elapsed since the tick it starts at, and the robot never waits
+for the network. A request names its plan's start ``lead_ticks`` ahead (default 1) and carries the commanded state
+the robot will have reached by then, which it knows because the plan in force is deterministic; a reply within
+that lead takes over at its first point, continuous in position and velocity like an eval seam, a later one at the
+point for the current tick. The newest plan wins; a reply not newer than the plan in force is discarded as stale,
+one whose horizon has already passed as expired. When no plan covers the tick (server absent, slow or dead) the
+robot holds the last commanded position at zero velocity through ``plugin.action_from_plan`` and keeps retrying.
 
 ``lockstep=True`` waits for every reply before stepping (no real time, no lead): then the executed plans
-are the ones ``fodmp eval``'s controller would execute, which the tests use to check the plumbing exactly.
+are the ones ``fodmp eval`` would execute, which the tests use to check the plumbing exactly.
 """
 
 from __future__ import annotations
@@ -33,9 +32,9 @@ from typing import Any
 import numpy as np
 
 from fodmp_cli.errors import StageError, UserError
-from fodmp_cli.runtime.episode import EpisodeOutcome
+from fodmp_cli.runtime.episode import run_episode
 from fodmp_cli.runtime.executor import ActivePlan, EpisodeTrace, PlanExecutor
-from fodmp_cli.runtime.metrics import smoothness, wilson_interval
+from fodmp_cli.runtime.metrics import wilson_interval
 from fodmp_cli.runtime.policy import act_steps_for, recipe_act_override
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.plan_client import Outcome, PlanClient, SentRequest, fetch_info
@@ -57,7 +56,7 @@ class RobotSettings:
     #: how long to wait for ``<key>/info`` at start and for the first plan of each episode
     start_timeout_s: float = 10.0
     #: ask for each plan this many ticks before it starts, from the commanded state predicted for its start
-    #: (0: the plan starts at the tick its request is sent, from the state then, as fodmp eval's controller)
+    #: (0: the plan starts at the tick its request is sent, from the state then, as fodmp eval's plans do)
     lead_ticks: int = 1
     #: steps of each plan to execute before the next one takes over; default: ``recipe_act_steps``
     act_steps: int | None = None
@@ -191,7 +190,12 @@ class Robot:
             episodes = []
             self.traces: list[EpisodeTrace] = []
             for index, seed in enumerate(seeds):
-                episodes.append(self._episode(env, executor, index, seed, limit))
+                self._episode_index = index
+                episode = run_episode(env, self.plugin, executor, self, seed, limit)
+                self.stats.ticks += episode["steps"]
+                self.stats.held_ticks += episode["held_ticks"]
+                self.stats.missed_ticks += episode["missed_ticks"]
+                episodes.append(episode)
                 self.traces.append(executor.trace)
                 self._log(
                     f"fodmp robot: episode {index + 1}/{len(seeds)} seed {seed}: "
@@ -224,57 +228,51 @@ class Robot:
 
     # -------------------------------------------------------------- episodes
 
-    def _episode(self, env: Any, executor: PlanExecutor, index: int, seed: int, limit: int) -> dict[str, Any]:
-        settings, stats, plugin = self.settings, self.stats, self.plugin
-        self._episode_index, self._episode_seed, self._request_index = index, seed, 0
+    # -------------------------------------------------------------- the plan source of the episode loop
+
+    @property
+    def lead_ticks(self) -> int:
+        return 0 if self.settings.lockstep else self.settings.lead_ticks
+
+    def begin_episode(self, seed: int, record: Mapping[str, np.ndarray], executor: PlanExecutor) -> None:
+        self._episode_seed, self._request_index = seed, 0
         self._in_flight = None
-        obs, info = env.reset(seed=seed)
-        record = plugin.record(obs, info)
-        executor.reset(record)
+        self._missed = 0
         self._first_plan(record)
-        outcome = EpisodeOutcome(plugin, info)
-        held = missed = 0
-        lead = 0 if settings.lockstep else settings.lead_ticks
-        start = time.perf_counter()
-        for tick in range(limit):
-            if not settings.lockstep:
-                due = start + tick * self.tick_s
+        self._clock_start = time.perf_counter()
+
+    def before_tick(self, tick: int, executor: PlanExecutor) -> None:
+        if not self.settings.lockstep:
+            due = self._clock_start + tick * self.tick_s
+            now = time.perf_counter()
+            if now < due:
+                time.sleep(due - now)
                 now = time.perf_counter()
-                if now < due:
-                    time.sleep(due - now)
-                    now = time.perf_counter()
-                lateness = now - due
-                stats.lateness_ms.append(lateness * 1000.0)
-                if lateness > self.tick_s:
-                    missed += 1
-            self._drain(tick)
-            if executor.needs_plan(tick, lead) and self._may_send():
-                self._send(tick, record, lead)
-                if settings.lockstep:
-                    self._await_outcome(tick, time.perf_counter() + self._client.timeout_s + 1.0)
-            action, was_held = executor.command(tick, record)
-            held += was_held
-            if executor.activated is not None:
-                stats.plans_used += 1
-                stats.age_ms.append((time.perf_counter() - executor.activated.sent) * 1000.0)
-                stats.index_at_use.append(tick - executor.activated.start_tick)
-            obs, _, terminated, truncated, info = env.step(action)
-            record = plugin.record(obs, info)
-            executor.observe(record)
-            outcome.update(info, tick + 1)
-            if terminated or truncated:
-                break
-        stats.ticks += outcome.steps
-        stats.held_ticks += held
-        stats.missed_ticks += missed
-        return {
-            "seed": seed,
-            **outcome.as_dict(),
-            "held_ticks": held,
-            "missed_ticks": missed,
-            "plans_used": len(executor.trace.seams),
-            "smoothness": smoothness(np.asarray(executor.trace.commanded), executor.trace.seams, self.dt),
-        }
+            lateness = now - due
+            self.stats.lateness_ms.append(lateness * 1000.0)
+            if lateness > self.tick_s:
+                self._missed += 1
+        self._drain(tick)
+
+    def can_request(self, tick: int) -> bool:
+        return self._may_send()
+
+    def request(
+        self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
+    ) -> None:
+        self._send(start_tick, inputs)
+        if self.settings.lockstep:
+            self._await_outcome(tick, time.perf_counter() + self._client.timeout_s + 1.0)
+
+    def after_command(self, tick: int, executor: PlanExecutor) -> None:
+        activated = executor.activated
+        if activated is not None:
+            self.stats.plans_used += 1
+            self.stats.age_ms.append((time.perf_counter() - activated.sent) * 1000.0)
+            self.stats.index_at_use.append(tick - activated.start_tick)
+
+    def episode_summary(self) -> dict[str, Any]:
+        return {"missed_ticks": self._missed}
 
     def _first_plan(self, record: Mapping[str, np.ndarray]) -> None:
         """Before the clock starts, wait (bounded) for the episode's first plan, as a real robot waits for
@@ -283,7 +281,8 @@ class Robot:
         executor = self.executor
         while executor.pending is None and time.perf_counter() < deadline:
             if self._may_send():
-                self._send(0, record, 0)
+                *inputs, start_tick = executor.request_state(record, 0, 0)
+                self._send(start_tick, tuple(inputs))  # type: ignore[arg-type]
             self._await_outcome(0, deadline)
             if executor.pending is None:
                 time.sleep(min(self.settings.retry_interval_s, max(0.0, deadline - time.perf_counter())))
@@ -296,8 +295,8 @@ class Robot:
             self._in_flight = None  # zenoh always reports completion; this only guards against a lost callback
         return self._in_flight is None and now >= self._retry_at
 
-    def _send(self, tick: int, record: Mapping[str, np.ndarray], lead: int) -> None:
-        obs, y0, dy0, start_tick = self.executor.request_state(record, tick, lead)
+    def _send(self, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        obs, y0, dy0 = inputs
         seed = request_seed(self._episode_seed, self._request_index)
         self._request_index += 1
         self._next_id += 1

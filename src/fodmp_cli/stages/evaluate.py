@@ -24,10 +24,11 @@ from fodmp_cli.errors import UserError
 from fodmp_cli.progress import ProgressBar
 from fodmp_cli.reports import override_report_name
 from fodmp_cli.runtime.episode import run_episode
+from fodmp_cli.runtime.executor import PlanExecutor
 from fodmp_cli.runtime.metrics import wilson_interval
+from fodmp_cli.runtime.plan_source import InProcessPlanSource
 from fodmp_cli.runtime.policy import (
     Policy,
-    RecedingHorizonController,
     act_steps_for,
     recipe_act_override,
     sampler_network_calls,
@@ -60,15 +61,24 @@ def _rollouts(
     spec = plugin.spec()
     env = plugin.make_env()
     limit = max_steps or spec.max_episode_steps
+    executor = PlanExecutor(
+        plugin,
+        obs_steps=policy.obs_steps,
+        act_steps=policy.act_steps,
+        pred_steps=policy.pred_steps,
+        dt=policy.dt,
+        initial_state=policy.meta["action_mapping"]["initial_state"],
+    )
+    source = InProcessPlanSource(policy, record_inputs=record_inputs)
     try:
         # Warm-up: first calls pay for allocation and kernel selection; they are not what a robot sees.
         obs, info = env.reset(seed=seeds[0])
-        controller = RecedingHorizonController(policy, plugin, "measured")
-        controller.reset(plugin.record(obs, info))
+        record = plugin.record(obs, info)
+        window = np.stack([np.asarray(record[spec.obs_key], dtype=np.float64).reshape(-1)] * policy.obs_steps)
+        y0, dy0 = (np.asarray(a, dtype=np.float64) for a in plugin.measured_trajectory_state(record))
         for _ in range(WARMUP_PLANS):
-            controller.plan = None
-            controller.act(plugin.record(obs, info))
-        results = [run_episode(policy, plugin, env, seed, limit, record_inputs) for seed in seeds]
+            policy.plan(window, y0, dy0)
+        results = [run_episode(env, plugin, executor, source, seed, limit) for seed in seeds]
         for result in results:
             result["planner"] = policy.planner
     finally:
