@@ -5,7 +5,7 @@
 
 ``PATH@N`` samples that policy with N steps instead of its own (``fodmp eval --sampler-steps N``): e.g. a
 teacher at MPD's evaluation setting of 35 ODE levels. Residual-MLP policies (teachers, one-step students) plan
-through their fused form (``fused_plan.py``), as in ``fodmp eval`` and ``serve``; ``--general`` also times each of
+through their fused form (``runtime/fused.py``), as in ``fodmp eval`` and ``serve``; ``--general`` also times each of
 them on the general path, the sampler loop (``PATH [general]``).
 
 Plans use a fixed observation window from the policy's own normalizer range, after warm-up, on one

@@ -10,6 +10,7 @@ import torch
 
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.models.denoiser import build_denoiser
+from fodmp_cli.models.diffusion import sampler_sigmas
 from fodmp_cli.models.student import build_student
 from fodmp_cli.runtime.fused import NotFusable, fuse_one_step_student, fuse_policy_model, fusion_refusal
 from fodmp_cli.runtime.policy import Policy
@@ -191,7 +192,8 @@ def bend(model: torch.nn.Module, decode: object) -> type:
 
 
 def refusal(policy: Policy) -> str | None:
-    args = (policy.model, policy.kind, policy.normalizer, policy.sampler, policy._teacher_sigmas, OBS_STEPS, OBS_DIM)
+    sigmas = sampler_sigmas(policy.sampler) if policy.kind == "teacher" else None
+    args = (policy.model, policy.kind, policy.normalizer, policy.sampler, sigmas, OBS_STEPS, OBS_DIM)
     plan, why = fuse_policy_model(*args)
     assert (plan is None) == (why is not None)
     return why

@@ -58,7 +58,7 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert set(report) >= EVAL_KEYS
     assert report["episodes"] == 2 and 0.0 <= report["success_rate"] <= 1.0
     assert report["sampler_steps"] == 10 and report["latency_ms"]["p50"] > 0
-    assert report["latency_ms"]["planner"] == "fused"  # the tiny recipe's MLP teacher (fused_plan.py)
+    assert report["latency_ms"]["planner"] == "fused"  # the tiny recipe's MLP teacher (runtime/fused.py)
     assert min(report["seeds"]) >= 1_000_000  # disjoint from collection seeds (all below 999_983)
     assert Path("stages/teacher/eval.json").exists()
     # per-seed scores (for paired comparisons) average to the report's score, seed for seed

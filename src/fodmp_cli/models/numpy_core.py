@@ -1,4 +1,4 @@
-"""The residual MLP's planning core in numpy: what a fused plan (``fused_plan.py``) runs between its affine maps.
+"""The residual MLP's planning core in numpy: what a fused plan (``runtime/fused.py``) runs between its affine maps.
 
 Why numpy and not torch: at batch 1 the core is a chain of some sixteen small calls (per block a LayerNorm, two
 GEMVs, a GELU and an add), and in a closed loop each plan starts after a simulator step has pushed the caches
@@ -10,7 +10,7 @@ peg and reach students' plans from 0.44-0.45 to 0.32-0.35 ms and MPD's from 4.2-
 
 The arithmetic is torch's, in float32: LayerNorm over the last axis with the biased variance and ``eps`` inside
 the root, the exact (erf) GELU, residual adds. Plans agree with torch's to float32 rounding
-(``tests/test_fused_plan.py``). The GEMVs run on numpy's BLAS threads: :func:`fodmp_cli.threads.set_threads` sets
+(``tests/test_runtime/fused.py``). The GEMVs run on numpy's BLAS threads: :func:`fodmp_cli.threads.set_threads` sets
 them with torch's.
 """
 

@@ -389,7 +389,7 @@ def fuse_policy_model(
     kind: str,
     normalizer: Normalizer,
     sampler: Mapping[str, Any],
-    teacher_sigmas: Callable[[], torch.Tensor],
+    teacher_sigmas: torch.Tensor | None,
     obs_steps: int,
     obs_dim: int,
 ) -> tuple[FusedOneStepPlan | FusedTeacherPlan | None, str | None]:
@@ -401,7 +401,8 @@ def fuse_policy_model(
     try:
         if kind == "student":
             return fuse_one_step_student(model, normalizer, sampler, obs_steps, obs_dim), None  # type: ignore[arg-type]
-        return fuse_teacher(model, normalizer, teacher_sigmas(), sampler["solver"], obs_steps, obs_dim), None  # type: ignore[arg-type]
+        assert teacher_sigmas is not None, "a teacher is fused with its sampler's levels"
+        return fuse_teacher(model, normalizer, teacher_sigmas, sampler["solver"], obs_steps, obs_dim), None  # type: ignore[arg-type]
     except NotFusable as exc:
         return None, str(exc)
     except (RuntimeError, TypeError, ValueError) as exc:

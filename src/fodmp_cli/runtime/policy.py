@@ -10,7 +10,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
@@ -18,13 +18,10 @@ import torch
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.errors import UserError
 from fodmp_cli.models.denoiser import build_denoiser
-from fodmp_cli.models.diffusion import network_calls, sampler_sigmas
+from fodmp_cli.models.diffusion import network_calls
 from fodmp_cli.models.student import build_student
-from fodmp_cli.runtime.fused import fuse_policy_model
+from fodmp_cli.runtime.planners import choose_planner
 from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata
-
-if TYPE_CHECKING:
-    from fodmp_cli.runtime.fused import FusedOneStepPlan, FusedTeacherPlan
 
 # The largest magnitude a float32 holds: plans are computed in float32, so a larger input would become Inf.
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -109,7 +106,7 @@ class Policy:
     ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`); ``act_steps``
     the file's ``horizon.act``, how many steps of each plan a controller executes before it replans (see
     :func:`act_steps_for`). Residual-MLP policies (one-step students, teachers) plan through their fused form
-    (``fused_plan.py``: the same plan, to float32 rounding, in fewer calls, in numpy) unless ``fused`` is false;
+    (``planners.py``, ``fused.py``: the same plan, to float32 rounding, in fewer calls, in numpy) unless ``fused`` is false;
     :attr:`planner` says which path plans.
     """
 
@@ -149,19 +146,10 @@ class Policy:
         self.sampler = sampler_with_steps(meta, sampler_steps)
         self.generator = torch.Generator().manual_seed(seed)
         self.times = self.dt * np.arange(1, self.pred_steps + 1)
-        # Env-unit <-> normalized affine maps in numpy: at batch 1 a numpy op on a few numbers costs a fraction
-        # of a torch kernel launch, and planning pays these on every request. float32 like the network, so a
-        # plan's numbers are exactly those the plan server puts on the wire.
-        norm = self.normalizer
-        f32 = lambda t: t.numpy().astype(np.float32)  # noqa: E731
-        self._obs_offset, self._obs_scale = f32(norm.offsets["obs"]), f32(norm.scales["obs"])
-        self._traj_offset, self._traj_scale = f32(norm.offsets["traj"]), f32(norm.scales["traj"])
-        self._fused: FusedOneStepPlan | FusedTeacherPlan | None = None
-        self.fusion_refusal: str | None = "fused planning was turned off"  # why the general path plans, if it does
-        if fused:
-            self._fused, self.fusion_refusal = fuse_policy_model(
-                self.model, self.kind, norm, self.sampler, self._teacher_sigmas, self.obs_steps, self.obs_dim
-            )
+        horizon = (self.obs_steps, self.obs_dim, self.pred_steps, self.dof)
+        self._planner, self.fusion_refusal = choose_planner(
+            self.model, self.kind, self.normalizer, self.sampler, horizon, fused
+        )
 
     @classmethod
     def from_file(
@@ -178,8 +166,9 @@ class Policy:
 
     @property
     def planner(self) -> str:
-        """``fused`` (affine maps around the network's core, ``fused_plan.py``) or ``general`` (the sampler loop)."""
-        return "general" if self._fused is None else "fused"
+        """``fused`` (affine maps around the network's core in numpy, ``fused.py``) or ``general`` (the torch
+        sampler loop), chosen once at load (:func:`~fodmp_cli.runtime.planners.choose_planner`)."""
+        return self._planner.name
 
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
@@ -189,39 +178,9 @@ class Policy:
         """Network evaluations per plan (the sampler steps a user compares across methods)."""
         return sampler_network_calls(self.kind, self.sampler)
 
-    @torch.inference_mode()
     def plan_batch(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``obs[B, T_obs, O]``, ``y0/dy0[B, D]`` in env units -> ``params, pos[B,T,D], vel[B,T,D]``."""
-        condition = self._condition(obs, y0, dy0)
-        batch = condition.shape[0]
-        if self._fused is not None:
-            # The same noise draw as the general path's, so a seed gives the same plan on either path. The plan
-            # reads one float32 array [noise, condition]: at batch 1 every call around the network is a sizeable
-            # part of a one-step plan. What it returns are views of one fresh array (params, and pos/vel of one
-            # float64 conversion): nothing the policy keeps.
-            noise = torch.randn((batch, *self._fused.noise_shape), generator=self.generator)
-            z = np.concatenate([noise.numpy().reshape(batch, -1), condition], axis=1, dtype=np.float32)
-            out = self._fused.plan_flat(z)
-            num_params, flat = out.shape[1] - 2 * self.pred_steps * self.dof, self.pred_steps * self.dof
-            trajectory = out[:, num_params:].astype(np.float64)  # pos and vel, in one conversion
-            shape = (batch, self.pred_steps, self.dof)
-            return out[:, :num_params], trajectory[:, :flat].reshape(shape), trajectory[:, flat:].reshape(shape)
-        size = self.obs_steps * self.obs_dim
-        f32 = condition.astype(np.float32)
-        obs_n = torch.from_numpy(
-            (f32[:, :size].reshape(batch, self.obs_steps, -1) - self._obs_offset) / self._obs_scale
-        )
-        y0_n = torch.from_numpy((f32[:, size : size + self.dof] - self._traj_offset) / self._traj_scale)
-        dy0_n = torch.from_numpy(f32[:, size + self.dof :] / self._traj_scale)
-        params = (
-            self.model.plan_params(obs_n, y0_n, dy0_n, self.sampler, self.generator)
-            if self.kind == "student"
-            else self.model.sample(obs_n, y0_n, dy0_n, self._teacher_sigmas(), self.sampler["solver"], self.generator)
-        )
-        pos_n, vel_n = self.model.decode(params, y0_n, dy0_n)
-        pos = pos_n.numpy() * self._traj_scale + self._traj_offset
-        vel = vel_n.numpy() * self._traj_scale
-        return params.numpy(), pos.astype(np.float64), vel.astype(np.float64)
+        return self._planner.plan(self._condition(obs, y0, dy0), self.generator)
 
     def plan(self, obs_history: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> Plan:
         """One plan at batch 1 from ``obs_history[T_obs, O]``; times its network plus decode."""
@@ -238,12 +197,6 @@ class Policy:
             computed_at=time.time(),
             compute_ms=elapsed,
         )
-
-    def _teacher_sigmas(self) -> torch.Tensor:
-
-        if not hasattr(self, "_sigmas"):
-            self._sigmas = sampler_sigmas(self.sampler)
-        return self._sigmas
 
     def _condition(self, obs: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> np.ndarray:
         """The checked ``[obs, y0, dy0][B, C]`` (in their own dtype, flat): ``ValueError`` naming a wrong shape, or

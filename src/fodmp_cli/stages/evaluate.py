@@ -213,7 +213,7 @@ def summarize(
             "plans": len(plan_ms),
             "batch": 1,
             "includes": "network + decode, after warm-up",
-            # fused: affine maps around the network's core (fused_plan.py; MLP teachers and one-step students);
+            # fused: affine maps around the network's core (runtime/fused.py; MLP teachers and one-step students);
             # general: the sampler loop. Reports written before the fused planner existed have no such field.
             "planner": "/".join(sorted({str(r.get("planner", "general")) for r in results})),
         },

@@ -64,7 +64,7 @@ class PlanningWeights:
 
     def core(self, h: torch.Tensor) -> torch.Tensor:
         """Between the input Linear and the head: the residual blocks and the output LayerNorm (the network's
-        nonlinear part; ``fused_plan.py`` folds everything around it into affine maps)."""
+        nonlinear part; ``runtime/fused.py`` folds everything around it into affine maps)."""
         width, eps = self.width, self.eps
         for ln_weight, ln_bias, w1, b1, w2, b2 in self.blocks:
             if ln_weight.ndim == 1:
