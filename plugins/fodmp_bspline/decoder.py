@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import torch
 
-from fodmp_cli.api import PluginConfig, TimeGrid
+from fodmp_cli.api import LinearBasisDecoder, LinearTrajectoryBasis, PluginConfig, TimeGrid
 
 from .basis import bspline_basis, clamped_uniform_knots
 from .config import BSplineConfig
-from .linear import LinearBasisDecoder, LinearTrajectoryBasis
 
 #: control points fixed by the boundary conditions: position and velocity (BMP's init_order 2)
 INIT_ORDER = 2

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Iterator, Mapping
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import gymnasium
 import numpy as np
@@ -85,6 +85,7 @@ class MetaWorldPlugin(EnvPlugin):
     """MetaWorld MT1 tasks; see the module docstring and README.md for the action representation."""
 
     Config = MetaWorldConfig
+    example_config: ClassVar[Mapping[str, Any]] = {"task": "reach-v3", "max_episode_steps": 50}
     config: MetaWorldConfig
 
     def __init__(self, config: PluginConfig | Mapping[str, Any]) -> None:

@@ -7,7 +7,7 @@ Parameters per DoF are ``[w_1 .. w_B, g]`` (DoF-major, as mp-pytorch lays them o
     vel(t) = [dxi1(s) A + dxi2(s) Bv + dPhi(s) theta] / tau,          s = t / tau,
 
 so ``pos(0) = y0`` and ``vel(0) = dy0`` hold by construction; ``relative_goal`` adds ``y0`` to the goal.
-All of it folds into the per-DoF linear map of :mod:`.linear`, precomputed once.
+All of it folds into the per-DoF linear map of :mod:`fodmp_cli.api.linear`, precomputed once.
 """
 
 from __future__ import annotations
@@ -16,11 +16,10 @@ from functools import cached_property
 
 import torch
 
-from fodmp_cli.api import PluginConfig, TimeGrid
+from fodmp_cli.api import LinearBasisDecoder, LinearTrajectoryBasis, PluginConfig, TimeGrid
 
 from .basis import auto_scale_factors, exact_phase_basis, table_phase_basis
 from .config import ProDMPConfig
-from .linear import LinearBasisDecoder, LinearTrajectoryBasis
 
 
 class ProDMPDecoder(LinearBasisDecoder):

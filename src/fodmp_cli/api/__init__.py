@@ -14,6 +14,7 @@ Two kinds of plugin exist, each found through an entry-point group:
 checker does for envs; fodmp's own tests run them over every registered plugin.
 """
 
+from fodmp_cli.api.checks import ContractError, check_decoder, check_env_plugin
 from fodmp_cli.api.contracts import (
     ActionMapping,
     Decoder,
@@ -24,14 +25,20 @@ from fodmp_cli.api.contracts import (
     StepRecord,
     TimeGrid,
 )
+from fodmp_cli.api.linear import LinearBasisDecoder, LinearTrajectoryBasis
 
 __all__ = [
     "ActionMapping",
+    "ContractError",
     "Decoder",
     "EnvPlugin",
     "EnvSpec",
     "Expert",
+    "LinearBasisDecoder",
+    "LinearTrajectoryBasis",
     "PluginConfig",
     "StepRecord",
     "TimeGrid",
+    "check_decoder",
+    "check_env_plugin",
 ]

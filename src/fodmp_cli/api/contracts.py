@@ -1,17 +1,8 @@
-"""The plugin contracts: the only module a fodmp plugin imports from ``fodmp_cli``.
+"""The plugin contracts: the decoder and env plugin base classes and the records they exchange with core.
 
-Two kinds of plugin exist, each found through an entry-point group:
-
-* ``fodmp.decoders`` -> a :class:`Decoder` subclass. A decoder turns a flat parameter vector into a
-  time-dependent trajectory (positions and velocities on a fixed time grid) that starts from a given
-  position ``y0`` and velocity ``dy0``.
-* ``fodmp.envs`` -> an :class:`EnvPlugin` subclass. An env plugin makes a gymnasium env, describes its
-  observation and action semantics in an :class:`EnvSpec`, maps a decoded plan to env actions, and
-  provides a scripted :class:`Expert` for data collection.
-
-Each plugin class carries a pydantic model ``Config`` with its own fields; the recipe's ``decoder:`` or
-``env:`` section (minus ``name``) is validated against it, so typos in plugin fields are caught with
-the same messages as core fields.
+Each plugin class carries a pydantic model ``Config`` with its own fields; the recipe's ``decoder:`` or ``env:``
+section (minus ``name``) is validated against it, so typos in plugin fields are caught with the same messages as
+core fields.
 """
 
 from __future__ import annotations
@@ -196,6 +187,8 @@ class EnvPlugin(ABC):
 
     #: pydantic model of the env's own recipe fields (the ``env:`` section minus ``name``)
     Config: ClassVar[type[PluginConfig]] = PluginConfig
+    #: fields of a small valid config, for :func:`fodmp_cli.api.check_env_plugin` (empty: the Config's defaults)
+    example_config: ClassVar[Mapping[str, Any]] = {}
 
     def __init__(self, config: PluginConfig) -> None:
         self.config = config

@@ -106,8 +106,8 @@ class Policy:
     ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`); ``act_steps``
     the file's ``horizon.act``, how many steps of each plan a controller executes before it replans (see
     :func:`act_steps_for`). Residual-MLP policies (one-step students, teachers) plan through their fused form
-    (``planners.py``, ``fused.py``: the same plan, to float32 rounding, in fewer calls, in numpy) unless ``fused`` is false;
-    :attr:`planner` says which path plans.
+    (``planners.py``, ``fused.py``: the same plan, to float32 rounding, in fewer calls, in numpy) unless ``fused``
+    is false; :attr:`planner` says which planner plans.
     """
 
     def __init__(

@@ -1,4 +1,4 @@
-"""The run-time kernel of a decoder that is linear in its parameters and its boundary conditions.
+"""The decoder SDK's linear-basis machinery: a decoder that is linear in its parameters and its boundary conditions.
 
 Per degree of freedom such a decoder computes, at every decode time ``t``,
 
@@ -12,7 +12,8 @@ no transposes; measured here (7 DoF, float32, one thread) it took ~7-12 us at ba
 per-DoF product took ~15-20 us, and at batch 256 it was as fast at 16 steps and ~1.5x slower at 100
 steps (~460 vs ~300 us). Batch-1 latency is what a robot waits for, so the block form it is.
 
-This file is identical in ``fodmp_prodmp`` and ``fodmp_bspline``: plugins may not import each other.
+ProDMP and B-spline decoders build on :class:`LinearBasisDecoder`; a new linear decoder implements
+:meth:`LinearBasisDecoder.basis_at` and its config, and gets decode, decode_at and fit from here.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fodmp_cli.api import Decoder, PluginConfig, TimeGrid
+from fodmp_cli.api.contracts import Decoder, PluginConfig, TimeGrid
 
 
 @dataclass(frozen=True)
