@@ -1,9 +1,0 @@
-# Diffusion Policy baseline on the same data: the chunk decoder (raw 4-D targets), EDM preconditioning.
-# Its distilled student is the ManiCM-style baseline.
-extends: metaworld-reach.yaml
-decoder:
-  name: chunk
-teacher:
-  run_dir: runs/{name}/dp
-distill:
-  run_dir: runs/{name}/manicm
