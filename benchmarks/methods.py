@@ -25,17 +25,19 @@ from fodmp_cli.stages.collect import collect
 from fodmp_cli.stages.distill import distill
 from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
 from fodmp_cli.stages.run import record_rollouts_stage, run_stage, train_init_teacher_stage
-from fodmp_cli.stages.stamps import earlier_stage_keys, stage_keys
+from fodmp_cli.stages.stamps import stage_keys
 from fodmp_cli.stages.teacher import train_teacher
 from table import markdown
 from table import row as report_row
 
 DECODERS = {"chunk": ("dp", "manicm"), "prodmp": ("mpd", "fodmp")}
+#: what DP and ManiCM-style are trained with where no --dp-recipes entry says otherwise
+DP_OVERLAY = Path(__file__).resolve().parents[1] / "recipes" / "overlays" / "dp.yaml"
 
 
 def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) -> list[dict]:
     """The four methods on ``path``'s task; DP and ManiCM-style from ``dp_path`` where given (a recipe of its own,
-    e.g. without the ProDMP recipe's dropout), else from ``path`` with the chunk decoder."""
+    e.g. without the ProDMP recipe's dropout), else from ``path`` with ``recipes/overlays/dp.yaml``."""
     rows = []
     base = load_recipe(path, args.set or [])
     data_path = base.path(base.data.path)
@@ -46,7 +48,6 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
         args.quiet,
         lambda resume: collect(base, resume=resume, quiet=args.quiet),
         adopt_unstamped=True,
-        aliases=earlier_stage_keys(base)["collect"],
     )
     for decoder, (teacher_name, student_name) in DECODERS.items():
         overrides = [
@@ -56,7 +57,8 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
             f"distill.run_dir=runs/{{name}}/{student_name}",
         ]
         source = dp_path if decoder == "chunk" and dp_path else path
-        recipe = load_recipe(source, overrides)
+        overlays = [DP_OVERLAY] if decoder == "chunk" and not dp_path else []
+        recipe = load_recipe(source, overrides, overlays)
         # Each teacher's own rollouts and each student's own starting point (of its decoder), beside its teacher.
         beside = []
         if recipe.distill.endpoint_rollouts is not None:
@@ -64,8 +66,8 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
         if recipe.distill.init_teacher is not None:
             beside.append(f"distill.init_teacher.run_dir=runs/{{name}}/{teacher_name}-init")
         if beside:  # loaded again, not set above: setting a field the recipe leaves unset would switch it on
-            recipe = load_recipe(source, [*overrides, *beside])
-        keys, aliases = stage_keys(recipe), earlier_stage_keys(recipe)
+            recipe = load_recipe(source, [*overrides, *beside], overlays)
+        keys = stage_keys(recipe)
         teacher_dir, student_dir = recipe.path(recipe.teacher.run_dir), recipe.path(recipe.distill.run_dir)
         t0 = time.time()
         run_stage(
@@ -74,7 +76,6 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
             keys["train-teacher"],
             args.quiet,
             lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=args.quiet),
-            aliases=aliases["train-teacher"],
         )
         t1 = time.time()  # the student's own stages from here: its starting point, the rollouts, distill
         if recipe.distill.init_teacher is not None:
@@ -88,7 +89,6 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
             keys["distill"],
             args.quiet,
             lambda resume, r=recipe: distill(r, resume=resume, quiet=args.quiet),
-            aliases=aliases["distill"],
         )
         t2 = time.time()
         evaluations = [("teacher", teacher_dir, t1 - t0, None), ("student", student_dir, t2 - t1, None)]
@@ -119,10 +119,10 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
     return rows
 
 
-def _data_of(path: str, args: argparse.Namespace) -> dict:
+def _data_of(path: str, args: argparse.Namespace, overlays: list[Path] | None = None) -> dict:
     """What every method of a comparison must share: the task, its dataset, the horizon and the eval seeds
     (``data.workers`` and ``eval.workers`` only say how many processes did the work)."""
-    resolved = load_recipe(path, args.set or []).resolved()
+    resolved = load_recipe(path, args.set or [], overlays or []).resolved()
     shared = {k: resolved[k] for k in ("name", "seed", "env", "horizon")}
     shared["data"] = {k: v for k, v in resolved["data"].items() if k != "workers"}
     shared["eval"] = {k: v for k, v in resolved["eval"].items() if k != "workers"}
@@ -136,7 +136,7 @@ def main() -> None:
         "--dp-recipes",
         nargs="+",
         help="one per --recipes entry, in order: the recipe DP and ManiCM-style are trained from (its own teacher "
-        "section, e.g. recipes/pusht-dp.yaml); default: each --recipes entry with the chunk decoder",
+        "section, e.g. recipes/pusht-dp.yaml); default: each --recipes entry with recipes/overlays/dp.yaml",
     )
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--workers", type=int, default=1)

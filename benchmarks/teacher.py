@@ -24,7 +24,7 @@ from fodmp_cli.recipe import load_recipe
 from fodmp_cli.stages.collect import collect
 from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
 from fodmp_cli.stages.run import run_stage
-from fodmp_cli.stages.stamps import earlier_stage_keys, stage_keys
+from fodmp_cli.stages.stamps import stage_keys
 from fodmp_cli.stages.teacher import train_teacher
 
 
@@ -89,7 +89,6 @@ def main() -> None:
             True,
             lambda resume, r=base: collect(r, resume=resume, quiet=True),
             adopt_unstamped=True,
-            aliases=earlier_stage_keys(base)["collect"],
         )
         speeds[base.name] = {f"{p}_process": throughput(path, data_path, args.throughput_steps, p) for p in (1, 2)}
         if args.throughput_only:
@@ -106,7 +105,6 @@ def main() -> None:
                 stage_keys(recipe)["train-teacher"],
                 True,
                 lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=True),
-                aliases=earlier_stage_keys(recipe)["train-teacher"],
             )
             act = recipe_act_steps(run_dir, recipe.horizon.act)
             report = evaluate(

@@ -1,23 +1,11 @@
-# The FODMP paper's hard MetaWorld group (peg-insert-side, assembly, hammer): one store per task, {task} is the
-# task name (e.g. peg-insert-side-v3). Each task gets its own policy: run directories carry {task} as well.
+# The paper's hard MetaWorld group, collected at once into one store per task ({task}): docs/recipes.md
+extends: base/metaworld.yaml
 name: metaworld-hard
-seed: 0
 env:
-  name: metaworld
   suite: hard
-  max_episode_steps: 500
-decoder:
-  name: prodmp
 data:
   path: runs/{name}/{task}.zarr
-  episodes: 50
-horizon:
-  obs: 2
-  pred: 16
-  act: 8
 teacher:
   run_dir: runs/{name}/{task}/teacher
 distill:
   run_dir: runs/{name}/{task}/student
-eval:
-  episodes: 50

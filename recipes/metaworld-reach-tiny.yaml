@@ -1,5 +1,4 @@
-# Seconds-long MetaWorld smoke run for tests: 4 short reach episodes (the expert succeeds in <= ~65 steps,
-# and episodes end at success), tiny networks and step counts, 2 eval episodes.
+# Seconds-long MetaWorld smoke run for the tests (tiny networks, 4 demonstrations): docs/recipes.md
 name: metaworld-reach-tiny
 seed: 0
 env:

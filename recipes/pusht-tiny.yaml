@@ -1,6 +1,4 @@
-# Seconds-long Push-T smoke run for tests: 4 expert episodes (collect counts successes, and the expert
-# needs ~100 of its 300 steps, so episodes keep the full cap and end at success: ~0.5-1 s each), tiny
-# networks and step counts, and 2 eval episodes cut to 60 steps (an untrained policy would use all 300).
+# Seconds-long Push-T smoke run for the tests (tiny networks, 4 demonstrations): docs/recipes.md
 extends: pusht.yaml
 name: pusht-tiny
 data:

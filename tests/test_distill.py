@@ -11,9 +11,10 @@ import torch
 from fodmp_cli.data.windows import Windows
 from fodmp_cli.models.denoiser import build_denoiser
 from fodmp_cli.models.diffusion import geometric_sigmas, ode_step, sample_ode
-from fodmp_cli.models.student import build_student, decoder_noise_basis, student_model_meta
+from fodmp_cli.models.student import build_student, decoder_noise_basis
 from fodmp_cli.recipe import DistillSection, NetworkSection
 from fodmp_cli.stages.distill import _weight_shape
+from fodmp_cli.stages.metadata import student_model_meta
 from fodmp_cli.train.distill_task import (
     ConsistencyDistillationTask,
     distill_emas,
@@ -154,7 +155,7 @@ def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_
     meta = model_meta("paper")
     meta["student"]["top_noise_projection"] = top_input == "noise_projection"
     teacher, student = build_denoiser(meta).eval(), build_student(meta)
-    cfg = DistillSection(variant="paper", grid_size=4, paper_top_input=top_input)
+    cfg = DistillSection(grid_size=4, experimental={"variant": "paper", "paper_top_input": top_input})
     windows = bimodal_windows(64, torch.Generator().manual_seed(0))
     task = ConsistencyDistillationTask(windows, None, teacher, cfg)
     seen: list[tuple[torch.Tensor, ...]] = []
@@ -180,12 +181,18 @@ def test_paper_student_reads_the_teacher_estimate_or_inference_noise_at_the_top_
 
 
 def test_top_level_input_follows_the_inference_noise_unless_set() -> None:
-    assert DistillSection().top_input == "noise_projection"
-    assert DistillSection(paper_inference_noise="teacher_estimate").top_input == "teacher_estimate"
-    assert DistillSection(paper_top_input="teacher_estimate").top_input == "teacher_estimate"  # Algorithm 1 literally
+    assert DistillSection().experimental.top_input == "noise_projection"
+    assert (
+        DistillSection(experimental={"paper_inference_noise": "teacher_estimate"}).experimental.top_input
+        == "teacher_estimate"
+    )
+    assert (
+        DistillSection(experimental={"paper_top_input": "teacher_estimate"}).experimental.top_input
+        == "teacher_estimate"
+    )  # Algorithm 1 literally
     for top in ("inference_noise", "noise_projection"):
         with pytest.raises(ValueError, match=f"paper_top_input: {top}"):
-            DistillSection(paper_top_input=top, paper_inference_noise="teacher_estimate")
+            DistillSection(experimental={"paper_top_input": top, "paper_inference_noise": "teacher_estimate"})
 
 
 def bimodal_windows(n: int, generator: torch.Generator) -> Windows:
@@ -268,14 +275,13 @@ def test_one_step_student_matches_teacher_distribution(
 
     cfg = DistillSection(
         steps=400,
-        variant=variant,
         grid_size=10,
         sigma_min=0.05,
         sigma_max=5.0,
         teacher_solver="heun",
         target_ema=0.95,
         endpoint_weight=endpoint_weight,
-        **({"paper_top_input": top_input} if top_input else {}),
+        experimental={"variant": variant, **({"paper_top_input": top_input} if top_input else {})},
     )
     meta = model_meta(variant)
     meta["student"]["top_noise_projection"] = top_input == "noise_projection"
@@ -329,7 +335,7 @@ def test_one_step_student_matches_teacher_distribution(
 def test_noise_projection_student_stores_its_basis_and_round_trips() -> None:
     """Q is not unique (repeated singular values), so the basis the student trained with travels in its file."""
     torch.manual_seed(0)
-    cfg = DistillSection(paper_top_input="noise_projection")
+    cfg = DistillSection(experimental={"paper_top_input": "noise_projection"})
     meta = student_model_meta(model_meta("paper"), cfg, 0.5)
     assert meta["student"]["top_noise_projection"] is True
     first, second = build_student(meta).eval(), build_student(meta).eval()
@@ -342,7 +348,9 @@ def test_noise_projection_student_stores_its_basis_and_round_trips() -> None:
     torch.testing.assert_close(plans[0], plans[1])
     # Students of the other readings carry no basis and keep the tensors they always had.
     plain = build_student(
-        student_model_meta(model_meta("paper"), DistillSection(paper_top_input="inference_noise"), 0.5)
+        student_model_meta(
+            model_meta("paper"), DistillSection(experimental={"paper_top_input": "inference_noise"}), 0.5
+        )
     )
     assert plain.top_noise_basis is None and "top_noise_basis" not in plain.state_dict()
 
@@ -351,7 +359,7 @@ def test_a_student_network_of_its_own_is_recorded_beside_the_teachers() -> None:
     """distill.network: the student's file records its own network, and a carried teacher keeps the teacher's."""
     teacher_model = {k: v for k, v in model_meta("paper").items() if k != "student"}
     own = NetworkSection(width=32, depth=1, sigma_embedding=16)
-    cfg = DistillSection(network=own, paper_inference_noise="teacher_estimate")
+    cfg = DistillSection(network=own, experimental={"paper_inference_noise": "teacher_estimate"})
     meta = student_model_meta(teacher_model, cfg, 0.5)
     assert meta["network"] == own.model_dump() and meta["student"]["teacher_network"] == teacher_model["network"]
     assert meta["student"]["own_network"] is True
@@ -359,7 +367,9 @@ def test_a_student_network_of_its_own_is_recorded_beside_the_teachers() -> None:
     assert student.net.inp.weight.shape[0] == 32 and len(student.net.blocks) == 1
     assert student.teacher_net is not None and student.teacher_net.inp.weight.shape[0] == 64
     # Without distill.network the student is the teacher's network; files from before it have no teacher_network.
-    same = student_model_meta(teacher_model, DistillSection(paper_inference_noise="teacher_estimate"), 0.5)
+    same = student_model_meta(
+        teacher_model, DistillSection(experimental={"paper_inference_noise": "teacher_estimate"}), 0.5
+    )
     assert same["network"] == teacher_model["network"] and same["student"]["own_network"] is False
     del same["student"]["teacher_network"]
     assert build_student(same).teacher_net.inp.weight.shape[0] == 64
@@ -369,7 +379,7 @@ def test_a_carried_teacher_stays_in_eval_mode_while_the_student_trains() -> None
     """A dropout teacher's estimate (teacher_estimate) must not become a dropout draw when the loop calls train()."""
     meta = student_model_meta(
         {k: v for k, v in model_meta("paper").items() if k != "student"},
-        DistillSection(paper_inference_noise="teacher_estimate"),
+        DistillSection(experimental={"paper_inference_noise": "teacher_estimate"}),
         0.5,
     )
     meta["student"]["teacher_network"] = {**meta["network"], "dropout": 0.5}
@@ -428,7 +438,9 @@ def test_teacher_substeps_follow_the_ode_across_the_skip_interval() -> None:
         return teacher(xt, batch["obs"], batch["y0"], batch["dy0"], s)
 
     def ode(substeps: int) -> torch.Tensor:
-        task = ConsistencyDistillationTask(windows, None, teacher, DistillSection(teacher_substeps=substeps))
+        task = ConsistencyDistillationTask(
+            windows, None, teacher, DistillSection(experimental={"teacher_substeps": substeps})
+        )
         with torch.no_grad():
             return task._teacher_ode(batch, x, t_from, t_to)
 
@@ -444,11 +456,11 @@ def test_teacher_substeps_follow_the_ode_across_the_skip_interval() -> None:
 
 
 def test_endpoint_weight_needs_noise_the_student_shares_with_the_teacher() -> None:
-    assert DistillSection(endpoint_weight=1.0).top_input == "noise_projection"
-    DistillSection(variant="trajectory", endpoint_weight=1.0)
+    assert DistillSection(endpoint_weight=1.0).experimental.top_input == "noise_projection"
+    DistillSection(endpoint_weight=1.0, experimental={"variant": "trajectory"})
     for top in ("inference_noise", "teacher_estimate"):
         with pytest.raises(ValueError, match=f"top input is {top}"):
-            DistillSection(endpoint_weight=1.0, paper_top_input=top)
+            DistillSection(endpoint_weight=1.0, experimental={"paper_top_input": top})
     teacher, windows = build_denoiser(model_meta("paper")).eval(), bimodal_windows(8, torch.Generator())
     with pytest.raises(ValueError, match="teacher's sampler"):
         ConsistencyDistillationTask(windows, None, teacher, DistillSection(endpoint_weight=1.0))
@@ -461,7 +473,9 @@ def test_endpoint_term_is_the_distance_to_the_teachers_plan_from_the_same_noise(
     meta["student"]["top_noise_projection"] = variant == "paper"
     teacher, student = build_denoiser(meta).eval(), build_student(meta)
     student.net.load_state_dict(teacher.net.state_dict())
-    cfg = DistillSection(variant=variant, grid_size=4, endpoint_weight=0.5, endpoint_obs_noise=obs_noise)
+    cfg = DistillSection(
+        grid_size=4, endpoint_weight=0.5, endpoint_obs_noise=obs_noise, experimental={"variant": variant}
+    )
     sampler = {"solver": "euler", "steps": 6, "sigma_min": 0.05, "sigma_max": 5.0}
     windows = bimodal_windows(64, torch.Generator().manual_seed(0))
     task = ConsistencyDistillationTask(windows, None, teacher, cfg, sampler)
@@ -504,7 +518,11 @@ def test_consistency_weight_zero_fits_the_top_level_alone_to_the_teachers_plan(v
     meta["student"]["top_noise_projection"] = variant == "paper"
     teacher, student = build_denoiser(meta).eval(), build_student(meta)
     cfg = DistillSection(
-        variant=variant, grid_size=4, consistency_weight=0.0, endpoint_weight=0.5, endpoint_obs_noise=0.1
+        grid_size=4,
+        consistency_weight=0.0,
+        endpoint_weight=0.5,
+        endpoint_obs_noise=0.1,
+        experimental={"variant": variant},
     )
     sampler = {"solver": "euler", "steps": 6, "sigma_min": 0.05, "sigma_max": 5.0}
     task = ConsistencyDistillationTask(

@@ -21,14 +21,14 @@ def _args(*overrides: str) -> argparse.Namespace:
 
 
 @pytest.mark.parametrize(
-    ("recipe", "dp_recipe"),
-    [("pusht.yaml", "pusht-dp.yaml"), ("metaworld-reach.yaml", "metaworld-reach-dp.yaml")],
+    ("recipe", "dp_recipe", "overlays"),
+    [("pusht.yaml", "pusht-dp.yaml", []), ("metaworld-reach.yaml", "metaworld-reach.yaml", [methods.DP_OVERLAY])],
 )
-def test_the_shipped_dp_recipes_share_task_data_and_horizon(recipe: str, dp_recipe: str) -> None:
-    """A DP recipe of its own may change the teacher, never what the methods are compared on."""
+def test_the_shipped_dp_recipes_share_task_data_and_horizon(recipe: str, dp_recipe: str, overlays: list) -> None:
+    """A DP recipe of its own, or the DP overlay, may change the teacher, never what the methods are compared on."""
     data = methods._data_of(str(REPO / "recipes" / recipe), _args())
-    assert data == methods._data_of(str(REPO / "recipes" / dp_recipe), _args())
-    assert data != methods._data_of(str(REPO / "recipes" / dp_recipe), _args("horizon.act=2"))
+    assert data == methods._data_of(str(REPO / "recipes" / dp_recipe), _args(), overlays)
+    assert data != methods._data_of(str(REPO / "recipes" / dp_recipe), _args("horizon.act=2"), overlays)
 
 
 @pytest.mark.parametrize(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import subprocess
 import sys
@@ -16,13 +15,15 @@ from conftest import REPO
 from fodmp_cli.artifacts import file_sha256
 from fodmp_cli.cli import main
 from fodmp_cli.data.plan_inputs import load_plan_inputs, save_plan_inputs
-from fodmp_cli.models.student import build_student, student_model_meta
+from fodmp_cli.errors import UserError
+from fodmp_cli.models.student import build_student
 from fodmp_cli.recipe import RecipeError, load_recipe
 from fodmp_cli.runtime.policy import Policy
 from fodmp_cli.runtime.policy_file import read_policy_metadata
 from fodmp_cli.stages.distill import _initialise_from
+from fodmp_cli.stages.metadata import student_model_meta
 from fodmp_cli.stages.run import run_stage
-from fodmp_cli.stages.stamps import _stamp_path, earlier_stage_keys, read_stamp, stage_keys
+from fodmp_cli.stages.stamps import _stamp_path, read_stamp, stage_keys
 
 RECIPE = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
 EVAL_KEYS = {"method", "env", "episodes", "success_rate", "mean_score", "sampler_steps", "latency_ms", "seeds"}
@@ -290,62 +291,29 @@ def test_the_execution_horizon_is_not_part_of_the_training_keys() -> None:
         assert changed["collect"] == default["collect"] and changed["train-teacher"] != default["train-teacher"]
 
 
-def _key_before_act_left_it(recipe_path: str, overrides: list[str]) -> dict[str, str]:
-    """Stage keys as stamped before this change (fodmp 0.1.0 up to 2eefbb1): the whole horizon section, act
-    included, in the teacher's key; distill's also digests its input files by content."""
-    recipe = load_recipe(recipe_path, overrides)
-    sections = {
-        "collect": ["seed", "env", "data.path", "data.episodes", "data.keep_failures"],
-        "train-teacher": ["data.val_fraction", "decoder", "horizon", "teacher"],
-        "distill": ["distill"],
-    }
-    keys, previous = {}, ""
-    resolved = recipe.resolved()
-    # later fields (unset or at their defaults here), which those versions lacked
-    for later in ("endpoint_rollouts", "init_teacher", "consistency_weight"):
-        del resolved["distill"][later]
-    for stage, names in sections.items():
-        digest = recipe.section_digest(names, resolved)
-        if stage == "distill" and recipe.distill.init_from:
-            digest += (
-                "" + hashlib.sha256((Path(recipe.distill.init_from) / "policy.safetensors").read_bytes()).hexdigest()
-            )
-        previous = hashlib.sha256((previous + digest).encode()).hexdigest()
-        keys[stage] = previous
-    return keys
-
-
-@pytest.mark.parametrize(("stage", "stamped_act"), [("train-teacher", 8), ("train-teacher", 4), ("distill", 2)])
-def test_a_stage_stamped_before_act_left_the_key_stays_current(tmp_path: Path, stage: str, stamped_act: int) -> None:
-    """Upgrading must not retrain (and so delete) a stage's outputs because act left the key, whichever act the
-    stamp was made with; the stamp is rewritten with the current key. Distill's key chains through the teacher's
-    and, with init_from, the initialising teacher's file."""
-    init = tmp_path / "init-teacher"
-    init.mkdir()
-    (init / "policy.safetensors").write_bytes(b"a teacher of the student's shape")
-    overrides = [f"distill.init_from={init}"] if stage == "distill" else []
-    recipe = load_recipe(RECIPE, overrides)
+def test_stamps_carry_a_schema_and_a_newer_one_is_refused(tmp_path: Path) -> None:
+    """A stamp without a schema (fodmp before stamps carried one) whose key is current counts as current; one
+    written by a newer fodmp is refused by name instead of misread, and nothing is deleted."""
+    recipe = load_recipe(RECIPE)
+    key = stage_keys(recipe)["train-teacher"]
     output = tmp_path / "out"
     output.mkdir()
     (output / "policy.safetensors").write_bytes(b"trained for hours")
-    old = _key_before_act_left_it(RECIPE, [*overrides, f"horizon.act={stamped_act}"])[stage]
-    _stamp_path(output).write_text(json.dumps({"key": old, "complete": True, "result": {"steps": 7}}))
-    key = stage_keys(recipe)[stage]
-    assert old != key
 
     def must_not_run(resume: bool) -> dict:
         raise AssertionError("the stage ran again")
 
-    aliases = earlier_stage_keys(recipe)[stage]
-    result, how = run_stage(stage, output, key, True, must_not_run, aliases=aliases)
-    assert (how, result) == ("skipped", {"steps": 7})
-    assert read_stamp(output) == {"key": key, "complete": True, "result": {"steps": 7}}
+    _stamp_path(output).write_text(json.dumps({"key": key, "complete": True, "result": {"steps": 7}}))
+    assert run_stage("train-teacher", output, key, True, must_not_run) == ({"steps": 7}, "skipped")
+    _stamp_path(output).write_text(json.dumps({"schema": 99, "key": key, "complete": True, "result": {}}))
+    with pytest.raises(UserError, match="stage stamp schema 99 is newer than this fodmp's"):
+        run_stage("train-teacher", output, key, True, must_not_run)
     assert (output / "policy.safetensors").read_bytes() == b"trained for hours"
-    # An earlier key of other inputs is no alias: the stage runs again, from scratch.
-    other = _key_before_act_left_it(RECIPE, [*overrides, "teacher.steps=7"])[stage]
-    _stamp_path(output).write_text(json.dumps({"key": other, "complete": True, "result": {}}))
-    _, how = run_stage(stage, output, key, True, lambda resume: {"resume": resume}, aliases=aliases)
-    assert how == "ran" and not (output / "policy.safetensors").exists()
+    _stamp_path(output).unlink()
+    (output / "policy.safetensors").unlink()
+    output.rmdir()
+    run_stage("train-teacher", output, key, True, lambda resume: {"resume": resume})
+    assert read_stamp(output) == {"schema": 2, "key": key, "complete": True, "result": {"resume": False}}
 
 
 def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
@@ -519,8 +487,8 @@ def test_run_trains_the_students_starting_point(
     assert read_policy_metadata(Path("runs/x/policy.safetensors"))["initialisation"] == "init_teacher"
 
 
-def test_init_teacher_fields_equal_to_the_teachers_read_as_unset() -> None:
-    """Spelling out the default (the teacher's steps and dropout) trains the same starting point, so no key moves;
+def test_init_teacher_fields_equal_to_the_teachers_train_the_same_starting_point() -> None:
+    """Spelling out the default (the teacher's steps and dropout) trains the same starting point: its key stays;
     another value moves the starting point's and the student's keys and no earlier one."""
     base = ["distill.network.width=48", "teacher.network.dropout=0.1", "distill.init_teacher.run_dir=runs/i"]
     unset = stage_keys(load_recipe(RECIPE, base))
@@ -528,8 +496,8 @@ def test_init_teacher_fields_equal_to_the_teachers_read_as_unset() -> None:
     spelled = load_recipe(
         RECIPE, [*base, f"distill.init_teacher.steps={teacher_steps}", "distill.init_teacher.dropout=0.1"]
     )
-    assert stage_keys(spelled) == unset
     assert spelled.init_teacher_recipe().teacher == load_recipe(RECIPE, base).init_teacher_recipe().teacher
+    assert stage_keys(spelled)["train-teacher"] == unset["train-teacher"]
     other = stage_keys(load_recipe(RECIPE, [*base, "distill.init_teacher.dropout=0.2"]))
     assert other["train-teacher"] == unset["train-teacher"] and other["distill"] != unset["distill"]
 
@@ -552,27 +520,23 @@ def test_the_init_teacher_section_is_the_teachers_with_the_students_shape() -> N
     assert own.init_teacher_recipe().env_config == own.env_config  # resolved plugin configs come along
 
 
-def test_an_unset_endpoint_rollouts_changes_no_stage_key() -> None:
-    """The field arrived unset in every recipe: the keys are the ones stamped before it existed, so the next
-    `fodmp run` of any recipe retrains (and deletes) nothing (keys computed at 52eaa09, before the field)."""
-    assert stage_keys(load_recipe(RECIPE)) == {
-        "collect": "f7b28362fa76ed0d6432a0acdeb48c710f1b1a384272a67413378e10244d3563",
-        "train-teacher": "137f565c60cac989f7a73785a4bbbb7be6d819b37dea26de0a45540043f25830",
-        "distill": "15c381e97a28c1ae3b6e3077e1c974dbea19d805fccb61e6ab2f6e89b4a03450",
-    }
-    assert stage_keys(load_recipe(str(REPO / "recipes" / "pusht.yaml")))["distill"] == (
-        "b0babaf7d6a7af0a1ae5431f03f5ea8b2a140d32e55beee39d401b5565a9a698"
-    )
-
-
-def test_consistency_weight_at_its_default_changes_no_stage_key() -> None:
-    """Added after every run so far: written out at 1 it is what they did; any other value re-distils."""
+def test_the_data_and_teacher_keys_are_the_ones_stamped_before_distill_had_an_experimental_section() -> None:
+    """Moving distillation's ablations under distill.experimental (stamp schema 2) changed only the distill key: a
+    `fodmp run` after the change re-distils, and re-collects or retrains no teacher (keys as computed at 52eaa09)."""
     keys = stage_keys(load_recipe(RECIPE))
-    assert stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=1.0"])) == keys
-    assert stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=1"])) == keys
-    other = stage_keys(load_recipe(RECIPE, ["distill.consistency_weight=0.5", "distill.endpoint_weight=1.0"]))
-    endpoint_only = stage_keys(load_recipe(RECIPE, ["distill.endpoint_weight=1.0"]))
-    assert other["train-teacher"] == keys["train-teacher"] and other["distill"] != endpoint_only["distill"]
+    assert keys["collect"] == "f7b28362fa76ed0d6432a0acdeb48c710f1b1a384272a67413378e10244d3563"
+    assert keys["train-teacher"] == "137f565c60cac989f7a73785a4bbbb7be6d819b37dea26de0a45540043f25830"
+    assert keys["distill"] != "15c381e97a28c1ae3b6e3077e1c974dbea19d805fccb61e6ab2f6e89b4a03450"
+
+
+def test_the_rollouts_worker_count_is_no_part_of_the_keys() -> None:
+    rollouts = ["distill.endpoint_weight=1.0", "distill.endpoint_rollouts.episodes=3"]
+    keys = stage_keys(load_recipe(RECIPE, rollouts))
+    assert stage_keys(load_recipe(RECIPE, [*rollouts, "distill.endpoint_rollouts.workers=2"])) == keys
+    assert (
+        stage_keys(load_recipe(RECIPE, [*rollouts, "distill.endpoint_rollouts.episodes=4"]))["distill"]
+        != keys["distill"]
+    )
 
 
 def test_stage_errors_exit_2(

@@ -215,3 +215,68 @@ def test_every_shipped_student_starts_from_weights_of_its_shape(path: Path) -> N
         return
     # The rule distill itself applies to decide whether the teacher's weights fit the student.
     assert _weight_shape(student.model_dump()) == _weight_shape(recipe.teacher.network.model_dump())
+
+
+RECIPES = REPO / "recipes"
+TASK_RECIPES = sorted(p for p in RECIPES.glob("*.yaml"))
+OVERLAYS = sorted((RECIPES / "overlays").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("overlay", OVERLAYS, ids=lambda p: p.name)
+@pytest.mark.parametrize("task", ["metaworld-push.yaml", "pusht.yaml"])
+def test_every_overlay_composes_with_a_task(overlay: Path, task: str) -> None:
+    alone, composed = load_recipe(RECIPES / task), load_recipe(RECIPES / task, overlays=[overlay])
+    assert composed.name == alone.name and composed.resolved() != alone.resolved()
+
+
+def test_every_shipped_recipe_file_is_documented() -> None:
+    """Every recipe, base and overlay is used by a command docs/recipes.md shows (or a test it names)."""
+    documented = (REPO / "docs" / "recipes.md").read_text(encoding="utf-8")
+    missing = [
+        str(p.relative_to(REPO)) for p in sorted(RECIPES.rglob("*.yaml")) if str(p.relative_to(REPO)) not in documented
+    ]
+    assert not missing, f"recipes docs/recipes.md does not mention: {missing}"
+
+
+@pytest.mark.parametrize("path", sorted(RECIPES.rglob("*.yaml")), ids=lambda p: str(p.relative_to(RECIPES)))
+def test_a_recipes_header_is_a_line_and_a_link(path: Path) -> None:
+    first, second = path.read_text(encoding="utf-8").splitlines()[:2]
+    assert first.startswith("# ") and "docs/" in first, first
+    assert not second.startswith("#"), second
+
+
+def test_extends_takes_a_list_merged_in_order(tmp_path: Path, fake_env_plugin: Path) -> None:
+    write(tmp_path, BASE + "teacher:\n  steps: 1\n  batch_size: 8\n", "a.yaml")
+    write(tmp_path, "teacher:\n  steps: 2\ndistill:\n  steps: 5\n", "b.yaml")
+    top = write(tmp_path, "extends: [a.yaml, b.yaml]\ndistill:\n  steps: 6\n", "top.yaml")
+    recipe = load_recipe(top)
+    assert (recipe.teacher.steps, recipe.teacher.batch_size, recipe.distill.steps) == (2, 8, 6)
+    overlay = write(tmp_path, "teacher:\n  batch_size: 16\n", "overlay.yaml")
+    assert load_recipe(top, ["teacher.steps=9"], [overlay]).teacher.model_dump(include={"steps", "batch_size"}) == {
+        "steps": 9,
+        "batch_size": 16,
+    }
+    write(tmp_path, "extends: [a.yaml, loop.yaml]\n", "loop.yaml")
+    with pytest.raises(RecipeError, match="'extends' forms a cycle"):
+        load_recipe(tmp_path / "loop.yaml")
+    write(tmp_path, "extends: [a.yaml, 3]\n", "bad.yaml")
+    with pytest.raises(RecipeError, match="extends: expected a file path or a list of them"):
+        load_recipe(tmp_path / "bad.yaml")
+    write(tmp_path, "extends: [a.yaml, gone.yaml]\n", "gone-parent.yaml")
+    with pytest.raises(RecipeError, match="extends: file not found"):
+        load_recipe(tmp_path / "gone-parent.yaml")
+
+
+def test_the_field_reference_is_current() -> None:
+    """docs/recipe-reference.md is generated from the models; regenerate it with the command in its header."""
+    from fodmp_cli.recipe.reference import field_reference
+
+    assert (REPO / "docs" / "recipe-reference.md").read_text(encoding="utf-8") == field_reference()
+
+
+def test_every_field_of_the_reference_has_a_meaning() -> None:
+    from fodmp_cli.recipe.reference import field_reference
+
+    rows = [line for line in field_reference().splitlines() if line.startswith("| `")]
+    assert len(rows) > 100
+    assert not [row for row in rows if row.rstrip().endswith("|  |")], "fields without a description"

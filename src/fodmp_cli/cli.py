@@ -12,7 +12,7 @@ import typer
 
 from fodmp_cli import __version__, registry
 from fodmp_cli.commands import register_all
-from fodmp_cli.commands.options import JsonFlag, RecipeArg, SetFlag
+from fodmp_cli.commands.options import JsonFlag, OverlayFlag, RecipeArg, SetFlag
 from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.process_exit import exit_process
@@ -66,9 +66,11 @@ def plugins_command(as_json: JsonFlag = False) -> None:
 
 
 @app.command("validate")
-def validate_command(recipe: RecipeArg, overrides: SetFlag = None, as_json: JsonFlag = False) -> None:
-    """Load a recipe, apply --set overrides and print the fully resolved recipe."""
-    resolved = load_recipe(recipe, overrides or []).resolved()
+def validate_command(
+    recipe: RecipeArg, overrides: SetFlag = None, overlays: OverlayFlag = None, as_json: JsonFlag = False
+) -> None:
+    """Load a recipe, merge --overlay files, apply --set overrides and print the fully resolved recipe."""
+    resolved = load_recipe(recipe, overrides or [], overlays or []).resolved()
     emit(resolved, as_json)
 
 

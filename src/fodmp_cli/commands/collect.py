@@ -6,7 +6,7 @@ from typing import Annotated, Any
 
 import typer
 
-from fodmp_cli.commands.options import JsonFlag, QuietFlag, RecipeArg, SetFlag
+from fodmp_cli.commands.options import JsonFlag, OverlayFlag, QuietFlag, RecipeArg, SetFlag
 from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import UserError
 
@@ -42,6 +42,7 @@ def collect_command(
         bool, typer.Option("--keep-failures", help="also store failed episodes (data.keep_failures)")
     ] = False,
     overrides: SetFlag = None,
+    overlays: OverlayFlag = None,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -62,7 +63,7 @@ def collect_command(
         sets.append("data.keep_failures=true")
     if out is not None and not out.strip():
         raise UserError("--out: expected a path, got an empty string")
-    loaded = load_recipe(recipe, sets)
+    loaded = load_recipe(recipe, sets, overlays or [])
     summary = collect(loaded, out=out, resume=resume, quiet=quiet)
     emit(summary, as_json, text=_summary_text(summary))
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from fodmp_cli.commands.options import DeviceFlag, JsonFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
+from fodmp_cli.commands.options import DeviceFlag, JsonFlag, OverlayFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
 from fodmp_cli.commands.output import emit
 
 
@@ -24,6 +24,7 @@ def distill_command(
     resume: ResumeFlag = False,
     device: DeviceFlag = "auto",
     overrides: SetFlag = None,
+    overlays: OverlayFlag = None,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -32,7 +33,7 @@ def distill_command(
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.stages.distill import distill
 
-    loaded = load_recipe(recipe, overrides or [])
+    loaded = load_recipe(recipe, overrides or [], overlays or [])
     summary = distill(
         loaded, teacher_dir=teacher, data_path=data, out=out, steps=steps, resume=resume, device=device, quiet=quiet
     )

@@ -15,4 +15,13 @@ SetFlag = Annotated[
     list[str] | None,
     typer.Option("--set", metavar="KEY.PATH=VALUE", help="override a recipe value (repeatable)"),
 ]
+OverlayFlag = Annotated[
+    list[Path] | None,
+    typer.Option(
+        "--overlay",
+        metavar="FILE",
+        help="merge this recipe file on top of RECIPE, as if its extends list ended with it (repeatable, in order; "
+        "e.g. recipes/overlays/dp.yaml for the Diffusion Policy baseline)",
+    ),
+]
 DeviceFlag = Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N")]

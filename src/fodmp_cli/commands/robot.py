@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from fodmp_cli.commands.options import JsonFlag, QuietFlag, RecipeArg, SetFlag
+from fodmp_cli.commands.options import JsonFlag, OverlayFlag, QuietFlag, RecipeArg, SetFlag
 from fodmp_cli.commands.output import emit
 from fodmp_cli.commands.serve import (
     ConnectFlag,
@@ -99,6 +99,7 @@ def robot_command(
         float, typer.Option("--start-timeout", min=0.1, help="seconds to wait for the server at start")
     ] = 10.0,
     overrides: SetFlag = None,
+    overlays: OverlayFlag = None,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -114,7 +115,7 @@ def robot_command(
     from fodmp_cli.serve.zenoh_config import ZenohSettings, build_config, tls_from_flags
 
     require_zenoh(zenoh_flag)
-    loaded = load_recipe(recipe, overrides or [])
+    loaded = load_recipe(recipe, overrides or [], overlays or [])
     if act_steps is not None:  # the served policy's horizon decides in the end; the recipe's catches typos now
         act_steps_for(loaded.horizon.model_dump(), act_steps)
     serve = loaded.serve

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from fodmp_cli.commands.options import DeviceFlag, JsonFlag, QuietFlag, RecipeArg, SetFlag
+from fodmp_cli.commands.options import DeviceFlag, JsonFlag, OverlayFlag, QuietFlag, RecipeArg, SetFlag
 from fodmp_cli.commands.output import emit
 
 
@@ -12,6 +12,7 @@ def run_command(
     recipe: RecipeArg,
     device: DeviceFlag = "auto",
     overrides: SetFlag = None,
+    overlays: OverlayFlag = None,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -20,7 +21,7 @@ def run_command(
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.stages.run import run_pipeline
 
-    report = run_pipeline(load_recipe(recipe, overrides or []), device=device, quiet=quiet)
+    report = run_pipeline(load_recipe(recipe, overrides or [], overlays or []), device=device, quiet=quiet)
     lines = [f"fodmp run {report['recipe']}:"]
     for stage, info in report["stages"].items():
         lines.append(f"  {stage:<14} {info['status']}")

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from fodmp_cli.commands.options import DeviceFlag, JsonFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
+from fodmp_cli.commands.options import DeviceFlag, JsonFlag, OverlayFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
 from fodmp_cli.commands.output import emit
 
 
@@ -21,6 +21,7 @@ def train_teacher_command(
     resume: ResumeFlag = False,
     device: DeviceFlag = "auto",
     overrides: SetFlag = None,
+    overlays: OverlayFlag = None,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -29,7 +30,7 @@ def train_teacher_command(
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.stages.teacher import train_teacher
 
-    loaded = load_recipe(recipe, overrides or [])
+    loaded = load_recipe(recipe, overrides or [], overlays or [])
     summary = train_teacher(loaded, data_path=data, out=out, steps=steps, resume=resume, device=device, quiet=quiet)
     if summary:
         emit(summary, as_json, None if as_json else _text(summary))

@@ -14,7 +14,6 @@ from fodmp_cli.api import Decoder
 from fodmp_cli.models.denoiser import build_denoiser
 from fodmp_cli.models.diffusion import Level, Preconditioning, karras_sigmas
 from fodmp_cli.models.nets import NetShapes
-from fodmp_cli.recipe import DistillSection
 
 
 class ConsistencyStudent(nn.Module):
@@ -177,26 +176,6 @@ class ConsistencyStudent(nn.Module):
             params = self(inp, obs, y0, dy0, s)  # one float level: the fast path
         assert params is not None
         return params
-
-
-def student_model_meta(teacher_model: dict[str, Any], cfg: DistillSection, sigma_data: float) -> dict[str, Any]:
-    """The teacher's model block with the student's settings; ``network`` is the student's own where
-    ``distill.network`` names one, and ``student.teacher_network`` the teacher's (for a carried teacher)."""
-    return {
-        **teacher_model,
-        "network": cfg.network.model_dump() if cfg.network is not None else teacher_model["network"],
-        "student": {
-            "teacher_network": teacher_model["network"],
-            "own_network": cfg.network is not None,
-            "variant": cfg.variant,
-            "parametrization": cfg.parametrization,
-            "sigma_min": cfg.sigma_min,
-            "sigma_max": cfg.sigma_max,
-            "sigma_data": sigma_data,
-            "carries_teacher": cfg.variant == "paper" and cfg.paper_inference_noise == "teacher_estimate",
-            "top_noise_projection": cfg.variant == "paper" and cfg.top_input == "noise_projection",
-        },
-    }
 
 
 def build_student(model_meta: dict[str, Any]) -> ConsistencyStudent:

@@ -61,22 +61,41 @@ def _read_yaml(path: Path) -> dict[str, Any]:
 
 
 def load_raw(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """Read a recipe file and the chain of files it ``extends``, deep-merged, without validating."""
+    """Read a recipe file and the files it ``extends``, deep-merged, without validating.
+
+    ``extends`` names one file or a list of them (paths relative to the extending file): they are merged in order,
+    each on top of the ones before, and the extending file on top of them all.
+    """
     path = Path(path)
     resolved = path.resolve()
     if resolved in _chain:
         cycle = " -> ".join(str(p) for p in (*_chain, resolved))
         raise RecipeError(str(path), [f"'extends' forms a cycle: {cycle}"])
     data = _read_yaml(path)
-    parent = data.pop("extends", None)
-    if parent is None:
+    parents = data.pop("extends", None)
+    if parents is None:
         return data
-    if not isinstance(parent, str):
-        raise RecipeError(str(path), [f"extends: expected a file path, found {type(parent).__name__}"])
-    parent_path = Path(parent) if Path(parent).is_absolute() else path.parent / parent
-    if not parent_path.exists():
-        raise RecipeError(str(path), [f"extends: file not found: {parent_path}"])
-    return deep_merge(load_raw(parent_path, (*_chain, resolved)), data)
+    if isinstance(parents, str):
+        parents = [parents]
+    if not isinstance(parents, list) or not all(isinstance(p, str) for p in parents):
+        found = type(parents).__name__ if not isinstance(parents, list) else "a list with non-path entries"
+        raise RecipeError(str(path), [f"extends: expected a file path or a list of them, found {found}"])
+    merged: dict[str, Any] = {}
+    for parent in parents:
+        parent_path = Path(parent) if Path(parent).is_absolute() else path.parent / parent
+        if not parent_path.exists():
+            raise RecipeError(str(path), [f"extends: file not found: {parent_path}"])
+        merged = deep_merge(merged, load_raw(parent_path, (*_chain, resolved)))
+    return deep_merge(merged, data)
+
+
+def load_layers(path: str | Path, overlays: Sequence[str | Path] = ()) -> dict[str, Any]:
+    """A recipe file with ``overlays`` merged on top in order (``--overlay``: as if its ``extends`` list ended with
+    them, with the recipe's own values under theirs), without validating."""
+    data = load_raw(path)
+    for overlay in overlays:
+        data = deep_merge(data, load_raw(overlay))
+    return data
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -193,7 +212,9 @@ def resolve_recipe(data: Mapping[str, Any], source: str = "recipe") -> Recipe:
     return recipe
 
 
-def load_recipe(path: str | Path, overrides: Sequence[str] = ()) -> Recipe:
-    """Load, merge ``extends``, apply ``--set`` overrides and validate; raises :class:`RecipeError`."""
-    raw = apply_overrides(load_raw(path), overrides)
-    return resolve_recipe(raw, source=str(path))
+def load_recipe(path: str | Path, overrides: Sequence[str] = (), overlays: Sequence[str | Path] = ()) -> Recipe:
+    """Load, merge ``extends`` and ``overlays``, apply ``--set`` overrides and validate; raises
+    :class:`RecipeError`."""
+    raw = apply_overrides(load_layers(path, overlays), overrides)
+    source = " + ".join(str(p) for p in (path, *overlays))
+    return resolve_recipe(raw, source=source)

@@ -38,6 +38,8 @@ class PluginSection(BaseModel):
 
 
 class DataSection(Section):
+    """The demonstrations: where ``fodmp collect`` writes them and how many."""
+
     path: str = Field("runs/{name}/data.zarr", description="zarr store written by collect, read by training")
     episodes: int = Field(100, ge=1, description="successful episodes to collect")
     workers: int = Field(1, ge=1, description="collect processes")
@@ -46,6 +48,8 @@ class DataSection(Section):
 
 
 class HorizonSection(Section):
+    """How much a plan sees and predicts, and how much of each plan runs before the next."""
+
     obs: int = Field(2, ge=1, description="observation steps the policy reads (T_obs)")
     pred: int = Field(16, ge=1, description="steps a plan predicts (T_pred)")
     act: int = Field(
@@ -63,12 +67,14 @@ class HorizonSection(Section):
 
 
 class NetworkSection(Section):
+    """The parameter network E (a residual MLP on CPUs, or MPD's transformer)."""
+
     kind: Literal["mlp", "transformer"] = Field("mlp", description="mlp is the CPU default")
     width: int = Field(512, ge=8, description="hidden width (mlp) or model dimension (transformer)")
     depth: int = Field(3, ge=1, description="residual blocks (mlp) or decoder layers (transformer)")
     heads: int = Field(4, ge=1, description="attention heads (transformer)")
     ff_mult: int = Field(4, ge=1, description="feed-forward width / model width (transformer)")
-    dropout: float = Field(0.0, ge=0.0, lt=1.0)
+    dropout: float = Field(0.0, ge=0.0, lt=1.0, description="dropout in the residual blocks while training")
     sigma_embedding: int = Field(64, ge=4, description="sinusoidal noise-level embedding size")
 
     @model_validator(mode="after")
@@ -81,34 +87,38 @@ class NetworkSection(Section):
 
 
 class OptimSection(Section):
-    lr: float = Field(1e-3, gt=0)
-    betas: tuple[float, float] = (0.95, 0.999)
-    weight_decay: float = Field(1e-3, ge=0)
-    warmup_steps: int = Field(200, ge=0)
-    grad_clip: float = Field(1.0, gt=0)
+    """AdamW with linear warm-up and a cosine schedule."""
+
+    lr: float = Field(1e-3, gt=0, description="AdamW peak learning rate (cosine schedule after warm-up)")
+    betas: tuple[float, float] = Field((0.95, 0.999), description="AdamW betas")
+    weight_decay: float = Field(1e-3, ge=0, description="AdamW weight decay")
+    warmup_steps: int = Field(200, ge=0, description="linear learning-rate warm-up steps")
+    grad_clip: float = Field(1.0, gt=0, description="gradient norm clip")
 
 
 class DistillOptimSection(OptimSection):
     """Distillation's optimizer: a lower default learning rate, kept when a recipe sets only other fields."""
 
-    lr: float = Field(3e-4, gt=0)
+    lr: float = Field(3e-4, gt=0, description="AdamW peak learning rate (cosine schedule after warm-up)")
 
 
 class TeacherSection(Section):
-    run_dir: str = "runs/{name}/teacher"
+    """The diffusion teacher (MPD with ProDMP, Diffusion Policy with the chunk decoder): training and its sampler."""
+
+    run_dir: str = Field("runs/{name}/teacher", description="where the teacher's checkpoints and policy file go")
     steps: int = Field(4000, ge=1, description="optimizer steps")
-    batch_size: int = Field(256, ge=1)
+    batch_size: int = Field(256, ge=1, description="training windows per optimizer step")
     optim: OptimSection = OptimSection()
-    ema_decay: float = Field(0.995, ge=0.0, lt=1.0)
-    checkpoint_every: int = Field(500, ge=1)
+    ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the weights, which the policy file holds")
+    checkpoint_every: int = Field(500, ge=1, description="steps between checkpoints (and validation losses)")
     network: NetworkSection = NetworkSection()
-    sigma_data: float = Field(0.5, gt=0)
+    sigma_data: float = Field(0.5, gt=0, description="data std of the preconditioning (normalized trajectories)")
     train_sigma_mean: float = Field(-1.2, description="log-normal training noise: mean of log sigma")
     train_sigma_std: float = Field(1.2, gt=0, description="log-normal training noise: std of log sigma")
     sigma_min: float = Field(0.05, gt=0, description="smallest sampler noise level")
     sigma_max: float = Field(5.0, gt=0, description="largest sampler noise level")
-    sampler: Literal["euler", "heun"] = "euler"
-    sampler_steps: int = Field(10, ge=1)
+    sampler: Literal["euler", "heun"] = Field("euler", description="ODE solver of the teacher's sampler")
+    sampler_steps: int = Field(10, ge=1, description="sampler levels per plan (network calls: x2 with heun)")
     obs_noise: float = Field(
         0.0,
         ge=0.0,
@@ -127,15 +137,15 @@ class TeacherSection(Section):
 class RolloutsSection(Section):
     """The teacher's own closed-loop rollouts, recorded by ``fodmp run`` for ``distill.endpoint_rollouts``."""
 
-    run_dir: str = "runs/{name}/teacher-rollouts"
-    episodes: int = Field(60, ge=1)
+    run_dir: str = Field("runs/{name}/teacher-rollouts", description="where the recorded rollouts go")
+    episodes: int = Field(60, ge=1, description="teacher episodes to record")
     seed: int = Field(
         1_200_000,
         ge=0,
         description="first rollout episode seed; must lie apart from the eval's (the rollouts' states become training "
         "data, and eval refuses the student on them)",
     )
-    workers: int = Field(1, ge=1)
+    workers: int = Field(1, ge=1, description="processes (no output depends on it)")
 
     def plan_inputs(self) -> str:
         return f"{self.run_dir}/plan-inputs.safetensors"
@@ -145,7 +155,7 @@ class InitTeacherSection(Section):
     """The student's starting point, trained by ``fodmp run``: a teacher of ``distill.network``'s shape on the
     recipe's data, with the recipe's teacher section otherwise (``distill.init_from``, made inside the pipeline)."""
 
-    run_dir: str = "runs/{name}/teacher-init"
+    run_dir: str = Field("runs/{name}/teacher-init", description="where the starting point is trained")
     steps: int | None = Field(None, ge=1, description="its optimizer steps; teacher.steps when unset")
     dropout: float | None = Field(
         None,
@@ -156,121 +166,53 @@ class InitTeacherSection(Section):
     )
 
 
-class DistillSection(Section):
-    run_dir: str = "runs/{name}/student"
-    variant: Literal["trajectory", "paper"] = Field(
+class ExperimentalDistillSection(Section):
+    """Research axes of distillation that lost in measurement (docs/results.md, "Distillation") or that only the
+    ablations use. The defaults are fodmp's algorithm; a recipe touches these to reproduce an ablation."""
+
+    variant: Literal["paper", "trajectory"] = Field(
         "paper",
-        description="paper (default, better on every task measured, see README): Algorithm 1, the student reads the "
-        "teacher network's parameter estimate; trajectory: the student reads the noisy trajectory itself",
-    )
-    steps: int = Field(8000, ge=1)
-    batch_size: int = Field(256, ge=1)
-    optim: DistillOptimSection = DistillOptimSection()
-    ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the student used for evaluation")
-    target_ema: float = Field(0.95, ge=0.0, lt=1.0, description="mu of the target network phi^-")
-    checkpoint_every: int = Field(500, ge=1)
-    grid_size: int = Field(10, ge=2, description="N of the Karras grid")
-    skip: int = Field(1, ge=1, description="k: grid steps the teacher's ODE step spans")
-    sigma_min: float = Field(0.05, gt=0)
-    sigma_max: float = Field(5.0, gt=0)
-    rho: float = Field(7.0, gt=0)
-    teacher_solver: Literal["euler", "heun"] = "heun"
-    teacher_substeps: int = Field(
-        1,
-        ge=1,
-        description="solver steps the teacher takes across the skip interval (1: Algorithm 1's single step); more "
-        "make each target more accurate, so a larger skip or a coarser grid bootstraps over fewer, surer links",
-    )
-    distance: Literal["l2", "pseudo_huber"] = "pseudo_huber"
-    distance_space: Literal["trajectory", "params"] = Field(
-        "trajectory", description="compare student and target after decoding (trajectory) or as raw parameters"
-    )
-    weighting: Literal["uniform", "inverse_step"] = Field(
-        "uniform", description="lambda(t_n): uniform (OpenAI CD) or 1/(t_{n+k} - t_n) (improved CT)"
-    )
-    parametrization: Literal["teacher_init", "song"] = Field(
-        "teacher_init",
-        description="c_out = 1 - c_skip, so a student initialised from the teacher starts as the teacher's denoiser "
-        "(teacher_init), or Song et al.'s c_out = (s - s_min) s_d / sqrt(s^2 + s_d^2) (song)",
+        description="paper (default): Algorithm 1, the student reads the teacher network's parameter estimate; "
+        "trajectory: the student reads the noisy trajectory itself (0% on Push-T, 42% on push)",
     )
     paper_inference_noise: Literal["standard_normal", "teacher_estimate"] = Field(
         "standard_normal",
-        description="variant paper only: theta_T ~ N(0, I) as the paper's inference loop says, or the teacher's "
-        "parameter estimate of trajectory noise N(0, sigma_max^2) (what the student saw in training; one more call)",
+        description="variant paper: one-call inference from theta_T ~ N(0, I) (default), or from the teacher's "
+        "parameter estimate of trajectory noise (what Algorithm 1 trains on; two network calls per plan)",
     )
     paper_top_input: Literal["auto", "teacher_estimate", "inference_noise", "noise_projection"] = Field(
         "auto",
-        description="variant paper only: what the student reads at the top grid level in training. auto (default): "
-        "what its inference will feed it, theta_T ~ N(0, I) as noise_projection with paper_inference_noise "
-        "standard_normal, the teacher's estimate otherwise; teacher_estimate: E(tau_T), Algorithm 1 as written; "
-        "noise_projection: N(0, I) that is tau_T's own noise in an orthonormal basis of the decoder's range, read by "
-        "the network as that trajectory noise; inference_noise: N(0, I) drawn independently of tau_T, so the student "
-        "returns the teacher's mean plan for an observation and averages modes the teacher keeps apart (README)",
+        description="variant paper: what the student reads at the top grid level in training. auto (default): what "
+        "inference feeds it, noise_projection (theta_T ~ N(0, I) as tau_T's own noise in an orthonormal basis of the "
+        "decoder's range) with standard_normal inference, teacher_estimate otherwise; teacher_estimate: Algorithm 1 "
+        "to the letter (0% on Push-T); inference_noise: N(0, I) independent of tau_T (averages the teacher's modes)",
     )
-    endpoint_weight: float = Field(
-        0.0,
-        ge=0.0,
-        description="weight of a term added to the consistency loss: the student's one-step plan from trajectory "
-        "noise z against the frozen teacher's full sampler run from the same z (direct distillation of the teacher's "
-        "noise-to-plan map, Luhman & Luhman 2021). 0 (default): Algorithm 1's loss only. Needs variant trajectory or "
-        "paper_top_input noise_projection, where the student's top-level input is a function of z",
+    teacher_substeps: int = Field(
+        1,
+        ge=1,
+        description="solver steps the teacher takes across the skip interval (1: Algorithm 1's single step)",
     )
-    consistency_weight: float = Field(
-        1.0,
-        ge=0.0,
-        description="weight of Algorithm 1's consistency loss. 0, with endpoint_weight > 0, distils the teacher's "
-        "noise-to-plan map at the top level alone (direct distillation, Luhman & Luhman 2021): only the level one-step "
-        "inference uses is fitted, and a step skips the consistency half's teacher calls. 1 (default): Algorithm 1",
+    distance_space: Literal["trajectory", "params"] = Field(
+        "trajectory", description="compare student and target after decoding (default) or as raw parameters"
     )
-    endpoint_obs_noise: float = Field(
-        0.0,
-        ge=0.0,
-        description="std of Gaussian jitter added to the normalized observations of the endpoint term: the teacher "
-        "is asked, and the student taught, near the demonstrations too, not only on them (closed-loop control leaves "
-        "them); 0 (default): the demonstrations' observations",
+    weighting: Literal["uniform", "inverse_step"] = Field(
+        "uniform", description="lambda(t_n): uniform (default, OpenAI CD) or 1/(t_{n+k} - t_n) (improved CT)"
     )
-    endpoint_observations: str | None = Field(
-        None,
-        description="plan-inputs file (`fodmp eval TEACHER --record-inputs FILE`, seeds apart from the eval's) whose "
-        "observations and initial states the endpoint term draws instead of the batch's: the teacher is asked, and "
-        "the student taught, at states its closed-loop control reaches. None (default): the batch's",
+    parametrization: Literal["teacher_init", "song"] = Field(
+        "teacher_init",
+        description="c_out = 1 - c_skip (default: a student initialised from the teacher starts as its one-step "
+        "denoiser) or Song et al.'s c_out = (s - s_min) s_d / sqrt(s^2 + s_d^2)",
     )
-    endpoint_rollouts: RolloutsSection | None = Field(
-        None,
-        description="`fodmp run` records the teacher's own closed-loop plan inputs (the recipe's eval settings and "
-        "act, on these seeds) as a stage before distill, and the endpoint term draws its states from them, as "
-        "endpoint_observations would from a file recorded by hand. None (default): no such stage",
-    )
-    inference_steps: int = Field(1, ge=1, le=3)
-    network: NetworkSection | None = Field(
-        None,
-        description="the student's own network: a smaller student plans faster, since at batch 1 a forward is the "
-        "time to stream its weights from memory (docs/results.md, 'A smaller student'). One of another shape than "
-        "the teacher's starts from a fresh initialisation (seeded by the recipe's seed); one that differs only in "
-        "what the weights do not depend on (dropout) from the teacher's weights. Unset fields take the section's "
-        "defaults, not the teacher's. None (default): the teacher's network and weights, as Algorithm 1 "
-        "initialises the student",
-    )
-    init_from: str | None = Field(
-        None,
-        description="a teacher run (or policy file) whose parameter network initialises the student instead: with "
-        "`network`, a denoiser of that shape trained on the same data (`fodmp train-teacher RECIPE --set "
-        "teacher.network.width=256 --out ...`) gives the smaller student the head start a fresh initialisation lacks, "
-        "while the distilled teacher stays the recipe's. None (default): the distilled teacher's weights, or a fresh "
-        "initialisation where `network` has another shape than the teacher's",
-    )
-
-    init_teacher: InitTeacherSection | None = Field(
-        None,
-        description="`fodmp run` trains the student's starting point as a stage before distill: a teacher of "
-        "`network`'s shape (so `network` must be set) on the same data, which then initialises the student as "
-        "init_from would; one command instead of a hand-trained init_from. None (default): no such stage",
+    inference_steps: int = Field(
+        1,
+        ge=1,
+        le=3,
+        description="consistency steps per plan (1: one network call); more need variant trajectory or "
+        "paper_inference_noise teacher_estimate",
     )
 
     @model_validator(mode="after")
-    def _grid(self) -> DistillSection:
-        if self.sigma_min >= self.sigma_max:
-            raise ValueError(f"sigma_min ({self.sigma_min}) must be below sigma_max ({self.sigma_max})")
+    def _consistent(self) -> ExperimentalDistillSection:
         if self.paper_top_input in ("inference_noise", "noise_projection") and (
             self.paper_inference_noise != "standard_normal"
         ):
@@ -278,6 +220,101 @@ class DistillSection(Section):
                 f"paper_top_input: {self.paper_top_input} trains the top level on N(0, I) parameter noise; it needs "
                 "paper_inference_noise: standard_normal"
             )
+        if self.variant == "paper" and self.paper_inference_noise == "standard_normal" and self.inference_steps > 1:
+            raise ValueError("inference_steps > 1 needs variant trajectory or paper_inference_noise teacher_estimate")
+        return self
+
+    @property
+    def top_input(self) -> str:
+        """``paper_top_input`` with ``auto`` resolved: the top level trains on what inference will feed."""
+        if self.paper_top_input != "auto":
+            return self.paper_top_input
+        return "noise_projection" if self.paper_inference_noise == "standard_normal" else "teacher_estimate"
+
+    @property
+    def inference_noise(self) -> str:
+        """What one-step inference starts from: ``trajectory`` noise, ``standard_normal`` parameter noise or the
+        teacher's ``teacher_estimate`` of trajectory noise (the policy file's ``sampler.noise``)."""
+        return "trajectory" if self.variant == "trajectory" else self.paper_inference_noise
+
+
+class DistillSection(Section):
+    """Consistency distillation of the teacher into a one-step student (the paper's Algorithm 1), with the
+    endpoint term. The fields here are the algorithm fodmp ships; ``experimental`` holds the ablations."""
+
+    run_dir: str = Field("runs/{name}/student", description="where the student's checkpoints and policy file go")
+    steps: int = Field(8000, ge=1, description="optimizer steps")
+    batch_size: int = Field(256, ge=1, description="training windows per optimizer step")
+    optim: DistillOptimSection = DistillOptimSection()
+    ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the student used for evaluation")
+    target_ema: float = Field(
+        0.95, ge=0.0, lt=1.0, description="mu of the target network phi^- (0.95: OpenAI's ImageNet runs, ManiCM)"
+    )
+    checkpoint_every: int = Field(500, ge=1, description="steps between checkpoints (and validation losses)")
+    grid_size: int = Field(
+        10, ge=2, description="N of the Karras grid over [sigma_min, sigma_max]; the levels Algorithm 1 links"
+    )
+    skip: int = Field(1, ge=1, description="k: grid steps the teacher's ODE step spans (ManiCM/LCM's skip interval)")
+    sigma_min: float = Field(0.05, gt=0, description="bottom of the grid, where the student is the identity")
+    sigma_max: float = Field(5.0, gt=0, description="top of the grid, the level one-step inference starts from")
+    rho: float = Field(7.0, gt=0, description="Karras grid exponent")
+    teacher_solver: Literal["euler", "heun"] = Field("heun", description="the teacher's ODE step between levels")
+    distance: Literal["l2", "pseudo_huber"] = Field(
+        "pseudo_huber", description="d(., .) of the loss: pseudo-Huber (improved consistency training) or L2"
+    )
+    endpoint_weight: float = Field(
+        0.0,
+        ge=0.0,
+        description="weight of a term added to the consistency loss: the student's one-step plan from trajectory "
+        "noise z against the frozen teacher's full sampler run from the same z (direct distillation of the teacher's "
+        "noise-to-plan map, Luhman & Luhman 2021). 0 (default): Algorithm 1's loss only. Touch it where the one-step "
+        "student trails the teacher; about 2.5x the time per step",
+    )
+    consistency_weight: float = Field(
+        1.0,
+        ge=0.0,
+        description="weight of Algorithm 1's consistency loss beside the endpoint term; 0 (with endpoint_weight > 0) "
+        "fits the top level alone and skips the consistency half's teacher calls",
+    )
+    endpoint_obs_noise: float = Field(
+        0.0,
+        ge=0.0,
+        description="std of Gaussian jitter on the endpoint term's normalized observations, so the map is taught "
+        "near the demonstrations too (helped Push-T and dial-turn; cost reach 20 points, whose goal is observed)",
+    )
+    endpoint_observations: str | None = Field(
+        None,
+        description="plan-inputs file (`fodmp eval TEACHER --record-inputs FILE`, seeds apart from the eval's) whose "
+        "observations and initial states the endpoint term draws instead of the batch's",
+    )
+    endpoint_rollouts: RolloutsSection | None = Field(
+        None,
+        description="`fodmp run` records the teacher's own closed-loop plan inputs as a stage before distill, and "
+        "the endpoint term draws its states from them (helped reach and door-open). None (default): no such stage",
+    )
+    network: NetworkSection | None = Field(
+        None,
+        description="the student's own network: a smaller student plans faster, since at batch 1 a forward is the "
+        "time to stream its weights from memory. One of another shape than the teacher's starts from a fresh "
+        "initialisation (or from init_from / init_teacher); one that differs only in dropout from the teacher's "
+        "weights. None (default): the teacher's network and weights, as Algorithm 1 initialises the student",
+    )
+    init_from: str | None = Field(
+        None,
+        description="a teacher run (or policy file) of the student's network shape, trained on the same data, whose "
+        "weights initialise the student instead of a fresh initialisation",
+    )
+    init_teacher: InitTeacherSection | None = Field(
+        None,
+        description="`fodmp run` trains the student's starting point as a stage before distill: a teacher of "
+        "`network`'s shape on the same data, which then initialises the student as init_from would",
+    )
+    experimental: ExperimentalDistillSection = ExperimentalDistillSection()
+
+    @model_validator(mode="after")
+    def _grid(self) -> DistillSection:
+        if self.sigma_min >= self.sigma_max:
+            raise ValueError(f"sigma_min ({self.sigma_min}) must be below sigma_max ({self.sigma_max})")
         if self.skip >= self.grid_size:
             raise ValueError(f"skip ({self.skip}) must be smaller than grid_size ({self.grid_size})")
         if self.endpoint_observations and self.endpoint_rollouts:
@@ -299,10 +336,12 @@ class DistillSection(Section):
             )
         if (self.endpoint_obs_noise > 0 or self.endpoint_observations_file) and self.endpoint_weight <= 0:
             raise ValueError("endpoint_obs_noise, endpoint_observations and endpoint_rollouts need endpoint_weight > 0")
-        if self.endpoint_weight > 0 and self.variant == "paper" and self.top_input != "noise_projection":
+        exp = self.experimental
+        if self.endpoint_weight > 0 and exp.variant == "paper" and exp.top_input != "noise_projection":
             raise ValueError(
-                f"endpoint_weight needs the student's noise to stand for the teacher's: variant trajectory or "
-                f"paper_top_input noise_projection (this recipe's top input is {self.top_input})"
+                "endpoint_weight needs the student's noise to stand for the teacher's: experimental.variant "
+                f"trajectory or experimental.paper_top_input noise_projection (this recipe's top input is "
+                f"{exp.top_input})"
             )
         return self
 
@@ -320,42 +359,45 @@ class DistillSection(Section):
         ``init_teacher`` stage trains; None where the student starts from the distilled teacher (or afresh)."""
         return self.init_teacher.run_dir if self.init_teacher is not None else self.init_from
 
-    @property
-    def top_input(self) -> str:
-        """``paper_top_input`` with ``auto`` resolved: the top level trains on what inference will feed."""
-        if self.paper_top_input != "auto":
-            return self.paper_top_input
-        return "noise_projection" if self.paper_inference_noise == "standard_normal" else "teacher_estimate"
-
 
 class EvalSection(Section):
-    episodes: int = Field(50, ge=1)
+    """Closed-loop evaluation on held-out seeds (``fodmp eval``, ``fodmp run``)."""
+
+    episodes: int = Field(50, ge=1, description="episodes per evaluation (held-out seeds from eval.seed on)")
     seed: int = Field(1_000_000, ge=0, description="first eval episode seed; disjoint from collect seeds")
-    workers: int = Field(1, ge=1)
+    workers: int = Field(1, ge=1, description="processes (no output depends on it)")
     max_steps: int | None = Field(None, ge=1, description="episode length; env default when unset")
 
 
 class TlsSection(Section):
-    enabled: bool = False
-    root_ca: str | None = None
-    certificate: str | None = None
-    private_key: str | None = None
-    mutual: bool = False
+    """TLS for ``fodmp serve`` and ``fodmp robot`` (``--tls-*`` flags override it)."""
+
+    enabled: bool = Field(False, description="serve over TLS (tls/ endpoints)")
+    root_ca: str | None = Field(None, description="PEM file of the certificate authority that signs the peers")
+    certificate: str | None = Field(None, description="PEM file of this node's certificate")
+    private_key: str | None = Field(None, description="PEM file of this node's private key")
+    mutual: bool = Field(False, description="require client certificates signed by root_ca (mutual TLS)")
 
 
 class ServeSection(Section):
-    key: str = "fodmp/policy"
-    mode: Literal["peer", "client", "router"] = "peer"
-    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    connect: list[str] = Field(default_factory=list)
+    """``fodmp serve --zenoh``: where the policy node listens and under which key."""
+
+    key: str = Field("fodmp/policy", description="zenoh key prefix: the node answers KEY/plan and KEY/info")
+    mode: Literal["peer", "client", "router"] = Field("peer", description="zenoh session mode")
+    listen: list[str] = Field(
+        default_factory=lambda: ["tcp/127.0.0.1:7447"], description="zenoh endpoints to listen on"
+    )
+    connect: list[str] = Field(default_factory=list, description="zenoh endpoints to connect to")
     tls: TlsSection = TlsSection()
 
 
 class Recipe(Section):
-    name: str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
-    seed: int = Field(0, ge=0)
-    env: PluginSection
-    decoder: PluginSection = PluginSection(name="prodmp")
+    name: str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9_.-]+$", description="the recipe's name, {name} in paths")
+    seed: int = Field(0, ge=0, description="seeds collection, splits, initialisation and training streams")
+    env: PluginSection = Field(..., description="the env plugin (name) and its own fields, below")
+    decoder: PluginSection = Field(
+        PluginSection(name="prodmp"), description="the decoder plugin (name) and its own fields, below"
+    )
     data: DataSection = DataSection()
     horizon: HorizonSection = HorizonSection()
     teacher: TeacherSection = TeacherSection()

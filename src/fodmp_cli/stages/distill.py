@@ -37,13 +37,13 @@ from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.data.plan_inputs import load_plan_inputs
 from fodmp_cli.errors import UserError
 from fodmp_cli.models.denoiser import build_denoiser
-from fodmp_cli.models.student import ConsistencyStudent, build_student, student_model_meta
+from fodmp_cli.models.student import ConsistencyStudent, build_student
 from fodmp_cli.recipe import Recipe
 from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata, resolve_policy_path, save_policy
-from fodmp_cli.stages.metadata import policy_meta
+from fodmp_cli.stages.metadata import policy_meta, student_model_meta
 from fodmp_cli.stages.stamps import init_teacher_staleness
 from fodmp_cli.train.data import load_training_data
-from fodmp_cli.train.distill_task import ConsistencyDistillationTask, _noise_name, distill_emas
+from fodmp_cli.train.distill_task import ConsistencyDistillationTask, distill_emas
 from fodmp_cli.train.loop import train, train_settings
 
 
@@ -144,10 +144,6 @@ def distill(
 ) -> dict[str, Any]:
 
     cfg = recipe.distill
-    if cfg.variant == "paper" and cfg.paper_inference_noise == "standard_normal" and cfg.inference_steps > 1:
-        raise UserError(
-            "distill.inference_steps > 1 needs variant trajectory or paper_inference_noise teacher_estimate"
-        )
     # The starting point is checked before the teacher and the data are loaded: a refusal comes at once.
     if cfg.init_teacher is not None:
         init_dir = recipe.path(cfg.init_teacher.run_dir)
@@ -221,21 +217,21 @@ def distill(
     if int(os.environ.get("RANK", "0")) != 0:
         return {}
     sampler = {
-        "steps": cfg.inference_steps,
+        "steps": cfg.experimental.inference_steps,
         "grid_size": cfg.grid_size,
         "rho": cfg.rho,
         "sigma_min": cfg.sigma_min,
         "sigma_max": cfg.sigma_max,
-        "noise": _noise_name(cfg),
+        "noise": cfg.experimental.inference_noise,
         "noise_distribution": {
             "trajectory": f"trajectory N(0, {cfg.sigma_max}^2 I), as in training",
             "standard_normal": "parameters N(0, I), the paper's inference loop",
             "teacher_estimate": f"teacher estimate E(tau_T) of trajectory noise N(0, {cfg.sigma_max}^2 I)",
-        }[_noise_name(cfg)],
+        }[cfg.experimental.inference_noise],
     }
     distill_settings = cfg.model_dump(mode="json")
-    if cfg.variant == "paper":
-        distill_settings["top_input_resolved"] = cfg.top_input
+    if cfg.experimental.variant == "paper":
+        distill_settings["experimental"]["top_input_resolved"] = cfg.experimental.top_input
     meta = policy_meta(
         recipe,
         data.spec,
@@ -266,7 +262,7 @@ def distill(
     summary = {
         "stage": "distill",
         "method": meta["method"],
-        "variant": cfg.variant,
+        "variant": cfg.experimental.variant,
         "run_dir": str(run_dir),
         "policy": str(run_dir / "policy.safetensors"),
         "teacher": str(teacher_path),

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from fodmp_cli.api import EnvSpec
-from fodmp_cli.recipe import Recipe
-
-if TYPE_CHECKING:
-    pass
+from fodmp_cli.recipe import DistillSection, Recipe
 
 
 def method_name(kind: str, decoder: str) -> str:
@@ -56,4 +53,25 @@ def policy_meta(
         "model": model_meta,
         "sampler": sampler,
         **extra,
+    }
+
+
+def student_model_meta(teacher_model: dict[str, Any], cfg: DistillSection, sigma_data: float) -> dict[str, Any]:
+    """The teacher's model block with the student's settings; ``network`` is the student's own where
+    ``distill.network`` names one, and ``student.teacher_network`` the teacher's (for a carried teacher)."""
+    return {
+        **teacher_model,
+        "network": cfg.network.model_dump() if cfg.network is not None else teacher_model["network"],
+        "student": {
+            "teacher_network": teacher_model["network"],
+            "own_network": cfg.network is not None,
+            "variant": cfg.experimental.variant,
+            "parametrization": cfg.experimental.parametrization,
+            "sigma_min": cfg.sigma_min,
+            "sigma_max": cfg.sigma_max,
+            "sigma_data": sigma_data,
+            "carries_teacher": cfg.experimental.inference_noise == "teacher_estimate",
+            "top_noise_projection": cfg.experimental.variant == "paper"
+            and cfg.experimental.top_input == "noise_projection",
+        },
     }

@@ -17,7 +17,7 @@ import hashlib
 import json
 import shutil
 import sys
-from collections.abc import Callable, Collection
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,6 @@ from fodmp_cli.stages.stamps import (
     _init_teacher_key,
     _key_view,
     _write_stamp,
-    earlier_stage_keys,
     read_stamp,
     stage_keys,
 )
@@ -52,22 +51,16 @@ def run_stage(
     quiet: bool,
     body: Callable[[bool], dict[str, Any]],
     adopt_unstamped: bool = False,
-    aliases: Collection[str] = (),
     required: Path | None = None,
 ) -> tuple[dict[str, Any], str]:
     """Run ``body(resume)`` unless ``output`` is complete for ``key``; returns (result, what happened).
 
     ``adopt_unstamped``: an existing output that ``fodmp run`` did not make is resumed rather than refused; only
     for stages whose resume itself verifies compatibility (collect refuses a store of another env or config).
-    ``aliases``: other keys that mean the same inputs (an earlier version's, :func:`earlier_stage_keys`); a stamp
-    carrying one is re-stamped with ``key`` and treated as ``key``'s.
     ``required``: a file the output holds that later stages read; where it went missing, a complete stage is
     resumed (which writes it again) instead of counting as up to date.
     """
     stamp = read_stamp(output)
-    if stamp and stamp.get("key") != key and stamp.get("key") in aliases:
-        _write_stamp(output, key, complete=bool(stamp.get("complete")), result=stamp.get("result"))
-        stamp = read_stamp(output)
     if stamp is None and output.exists() and adopt_unstamped:
         _log(f"{name}: adopting existing {output} (resume checks it matches the recipe)", quiet)
         _write_stamp(output, key, complete=False)
@@ -153,7 +146,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         raise UserError(
             f"fodmp run needs a single-task recipe; {recipe.env.name} names a suite: run each task's recipe"
         )
-    keys, aliases = stage_keys(recipe), earlier_stage_keys(recipe)
+    keys = stage_keys(recipe)
     data_path = recipe.path(recipe.data.path)
     teacher_dir = recipe.path(recipe.teacher.run_dir)
     student_dir = recipe.path(recipe.distill.run_dir)
@@ -169,7 +162,6 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         quiet,
         lambda resume: collect(recipe, resume=resume, quiet=quiet),
         adopt_unstamped=True,
-        aliases=aliases["collect"],
     )
     record("collect", result, how)
     result, how = run_stage(
@@ -178,7 +170,6 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         keys["train-teacher"],
         quiet,
         lambda resume: train_teacher(recipe, resume=resume, device=device, quiet=quiet),
-        aliases=aliases["train-teacher"],
     )
     record("train-teacher", result, how)
     if recipe.distill.init_teacher is not None:
@@ -195,7 +186,6 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
         keys["distill"],
         quiet,
         lambda resume: distill(recipe, resume=resume, device=device, quiet=quiet),
-        aliases=aliases["distill"],
     )
     record("distill", result, how)
     evals, reused = {}, []

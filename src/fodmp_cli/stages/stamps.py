@@ -13,6 +13,8 @@ from fodmp_cli.recipe import Recipe
 from fodmp_cli.runtime.policy_file import resolve_policy_path
 
 STAMP = "fodmp-stage.json"
+#: the layout of a stamp and the keys in it; a stamp without one is of schema 1, whose keys are computed the same way
+STAMP_SCHEMA = 2
 
 
 #: recipe sections (or dotted fields) each stage depends on, besides the stages before it; data.workers is
@@ -22,15 +24,6 @@ STAGE_SECTIONS: dict[str, list[str]] = {
     "collect": ["seed", "env", "data.path", "data.episodes", "data.keep_failures"],
     "train-teacher": ["data.val_fraction", "decoder", "horizon.obs", "horizon.pred", "teacher"],
     "distill": ["distill"],
-}
-
-
-#: the keys stamped before act left the teacher's key (fodmp 0.1.0 up to this change), when that stage depended
-#: on the whole horizon section; a stamp made with any act is as current as one made with the recipe's (see
-#: :func:`earlier_stage_keys`)
-_EARLIER_STAGE_SECTIONS: dict[str, list[str]] = {
-    **STAGE_SECTIONS,
-    "train-teacher": ["data.val_fraction", "decoder", "horizon", "teacher"],
 }
 
 
@@ -59,44 +52,20 @@ def stage_keys(recipe: Recipe) -> dict[str, str]:
     return _chained_keys(recipe, STAGE_SECTIONS, recipe.resolved(), files)
 
 
-def earlier_stage_keys(recipe: Recipe) -> dict[str, set[str]]:
-    """Each stage's keys as they were computed before act left the teacher's key, for every ``horizon.act`` from 1
-    to ``horizon.pred``: a stamp carrying one of them is current (training never read the act), so upgrading, or
-    changing the act, never retrains or deletes a stage's outputs."""
-    aliases: dict[str, set[str]] = {stage: set() for stage in STAGE_SECTIONS}
-    resolved = recipe.resolved()
-    files = {stage: _input_files_digest(recipe, stage) for stage in STAGE_SECTIONS}  # hashed once, not per act
-    for act in range(1, recipe.horizon.pred + 1):
-        resolved["horizon"]["act"] = act
-        for stage, key in _chained_keys(recipe, _EARLIER_STAGE_SECTIONS, resolved, files).items():
-            aliases[stage].add(key)
-    return aliases
+#: dotted fields no output depends on (how many processes did the work), left out of every key
+_NOT_IN_KEYS = ("distill.endpoint_rollouts.workers",)
 
 
 def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
-    """The resolved recipe as the stage keys read it: a field added later that is unset (``distill.endpoint_rollouts:
-    None``, ``distill.init_teacher: None``) or at its default (``distill.consistency_weight: 1``) is left out, so
-    adding it changed no stage's key; ``distill.init_teacher``'s fields equal to the teacher's read as unset; and the
-    rollouts' worker count, which no output depends on, is left out too."""
+    """The resolved recipe as the stage keys read it: without the fields of :data:`_NOT_IN_KEYS`."""
     view = json.loads(json.dumps(resolved))
-    init = view["distill"].get("init_teacher", None)
-    if init is None:
-        view["distill"].pop("init_teacher", None)
-    else:
-        # An explicit value equal to the teacher's is the default spelled out: it trains the same starting point, so
-        # it reads as unset, and writing it out re-trains and re-distils nothing.
-        teacher = view["teacher"]
-        if init.get("steps") == teacher["steps"]:
-            init["steps"] = None
-        if init.get("dropout") == teacher["network"].get("dropout"):
-            init["dropout"] = None
-    if view["distill"].get("consistency_weight") == 1.0:  # added later; its default is what every earlier run did
-        view["distill"].pop("consistency_weight")
-    rollouts = view["distill"].get("endpoint_rollouts", None)
-    if rollouts is None:
-        view["distill"].pop("endpoint_rollouts", None)
-    else:
-        rollouts.pop("workers", None)
+    for dotted in _NOT_IN_KEYS:
+        *parents, last = dotted.split(".")
+        node: Any = view
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(last, None)
     return view
 
 
@@ -118,16 +87,26 @@ def _stamp_path(output: Path) -> Path:
 
 
 def read_stamp(output: Path) -> dict[str, Any] | None:
+    """The stamp beside ``output``, or None where there is none (or it cannot be read: the stage re-runs)."""
     path = _stamp_path(output)
     try:
-        return json.loads(path.read_text())
+        stamp = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+    if not isinstance(stamp, dict):
+        return None
+    schema = stamp.get("schema", 1)
+    if not isinstance(schema, int) or schema > STAMP_SCHEMA:
+        raise UserError(
+            f"{path}: stage stamp schema {schema!r} is newer than this fodmp's ({STAMP_SCHEMA}); upgrade fodmp, or "
+            "remove the stamp to have the stage re-run"
+        )
+    return stamp
 
 
 def _write_stamp(output: Path, key: str, complete: bool, result: dict[str, Any] | None = None) -> None:
     path = _stamp_path(output)
-    atomic_write_json(path, {"key": key, "complete": complete, "result": result})
+    atomic_write_json(path, {"schema": STAMP_SCHEMA, "key": key, "complete": complete, "result": result})
 
 
 def _init_teacher_key(init_recipe: Recipe) -> str:

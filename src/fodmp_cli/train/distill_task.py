@@ -91,7 +91,7 @@ class ConsistencyDistillationTask:
     ) -> torch.Tensor:
         """The frozen teacher's ODE from ``t_from`` to ``t_to``: one step (Algorithm 1), or ``teacher_substeps``
         steps evenly spaced in log sigma."""
-        denoise, substeps = self._teacher_denoise(batch), self.cfg.teacher_substeps
+        denoise, substeps = self._teacher_denoise(batch), self.cfg.experimental.teacher_substeps
         ratio = t_to / t_from
         for j in range(substeps):
             start, end = t_from * ratio ** (j / substeps), t_from * ratio ** ((j + 1) / substeps)
@@ -110,7 +110,7 @@ class ConsistencyDistillationTask:
     ) -> torch.Tensor:
         """What the student reads at sigma_max for unit trajectory noise ``noise``: the noisy trajectory itself
         (variant trajectory) or the noise's coordinates in the decoder's range (noise_projection)."""
-        if self.cfg.variant == "trajectory":
+        if self.cfg.experimental.variant == "trajectory":
             return noise * self.cfg.sigma_max
         if student.top_noise_basis is None:
             raise ValueError("paper_top_input noise_projection needs a student built with its basis")
@@ -120,7 +120,7 @@ class ConsistencyDistillationTask:
         self, student: ConsistencyStudent, pred: torch.Tensor, target: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
     ) -> torch.Tensor:
         """Per-sample distance between two parameter batches, in the recipe's space."""
-        if self.cfg.distance_space == "trajectory":
+        if self.cfg.experimental.distance_space == "trajectory":
             return self._per_sample(student.decode(pred, y0, dy0)[0] - student.decode(target, y0, dy0)[0])
         return self._per_sample(pred - target)
 
@@ -128,7 +128,7 @@ class ConsistencyDistillationTask:
         self, student: ConsistencyStudent, pred: torch.Tensor, plan: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor
     ) -> torch.Tensor:
         """Per-sample distance of predicted parameters to a teacher plan given as positions."""
-        if self.cfg.distance_space == "trajectory":
+        if self.cfg.experimental.distance_space == "trajectory":
             return self._per_sample(student.decode(pred, y0, dy0)[0] - plan)
         return self._per_sample(pred - self.teacher.decoder.fit(plan, y0, dy0))
 
@@ -150,12 +150,12 @@ class ConsistencyDistillationTask:
         tau_nk = traj + t_nk.view(-1, 1, 1) * noise
         with torch.no_grad():
             tau_hat_n = self._teacher_ode(batch, tau_nk, t_nk, t_n)
-            if cfg.variant == "trajectory":
+            if cfg.experimental.variant == "trajectory":
                 student_in, target_in = tau_nk, tau_hat_n
             else:
                 student_in = self._teacher_params(student, tau_nk, batch, t_nk)
                 target_in = self._teacher_params(student, tau_hat_n, batch, t_n)
-                if cfg.top_input in ("inference_noise", "noise_projection"):
+                if cfg.experimental.top_input in ("inference_noise", "noise_projection"):
                     # At the top level the student reads what one-step inference feeds it, theta_T ~ N(0, I).
                     # inference_noise draws it independently of tau_T, so the student can only learn the
                     # teacher's mean endpoint for the observation. noise_projection takes the coordinates of
@@ -163,13 +163,13 @@ class ConsistencyDistillationTask:
                     # but it is the part of the noise that decides where the teacher's ODE ends, so the student
                     # learns the teacher's noise-to-plan map and keeps its modes.
                     top = (n + k == cfg.grid_size - 1).view(-1, 1)
-                    if cfg.top_input == "noise_projection":
+                    if cfg.experimental.top_input == "noise_projection":
                         theta_t = self._top_input(student, noise, student_in.shape[1], generator)
                     else:
                         theta_t = torch.randn(student_in.shape, generator=generator).to(student_in)
                     student_in = torch.where(top, theta_t, student_in)
             target = target_net(target_in, obs, y0, dy0, t_n)
-        weight = 1.0 / (t_nk - t_n) if cfg.weighting == "inverse_step" else torch.ones_like(t_n)
+        weight = 1.0 / (t_nk - t_n) if cfg.experimental.weighting == "inverse_step" else torch.ones_like(t_n)
         if cfg.endpoint_weight <= 0:
             pred = model(student_in, obs, y0, dy0, t_nk)
             return (weight * self._distance(student, pred, target, y0, dy0)).mean(), {}
@@ -237,13 +237,7 @@ class ConsistencyDistillationTask:
         index = torch.randperm(len(self.val_windows), generator=fixed)[:n]
         batch = {k: v.to(device) for k, v in self.val_windows.select(index).items()}
         student = model.module if hasattr(model, "module") else model
-        sampler = {"steps": 1, "grid_size": self.cfg.grid_size, "noise": _noise_name(self.cfg)}
+        sampler = {"steps": 1, "grid_size": self.cfg.grid_size, "noise": self.cfg.experimental.inference_noise}
         params = student.plan_params(batch["obs"], batch["y0"], batch["dy0"], sampler, fixed)
         pos, _ = student.decode(params, batch["y0"], batch["dy0"])
         return float(torch.sqrt(((pos - batch["traj"]) ** 2).mean()))
-
-
-def _noise_name(cfg: DistillSection) -> str:
-    if cfg.variant == "trajectory":
-        return "trajectory"
-    return cfg.paper_inference_noise
