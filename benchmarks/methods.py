@@ -20,10 +20,10 @@ from pathlib import Path
 
 from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import load_recipe
-from fodmp_cli.runtime.policy import act_steps_for
+from fodmp_cli.runtime.policy import resolve_act_steps
 from fodmp_cli.stages.collect import collect
 from fodmp_cli.stages.distill import distill
-from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
+from fodmp_cli.stages.evaluate import evaluate
 from fodmp_cli.stages.run import record_rollouts_stage, run_stage, train_init_teacher_stage
 from fodmp_cli.stages.stamps import stage_keys
 from fodmp_cli.stages.teacher import train_teacher
@@ -96,7 +96,6 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
             evaluations.insert(1, ("teacher@1", teacher_dir, 0.0, 1))
         for label, run_dir, seconds, sampler_steps in evaluations:
             # Each recipe's horizon.act, whatever act a reused policy was trained under (training never reads it).
-            act_steps = args.act_steps or recipe_act_steps(run_dir, recipe.horizon.act)
             report = evaluate(
                 run_dir,
                 episodes=args.episodes,
@@ -105,7 +104,8 @@ def one_recipe(path: str, args: argparse.Namespace, dp_path: str | None = None) 
                 max_steps=recipe.eval.max_steps,
                 quiet=args.quiet,
                 sampler_steps=sampler_steps,
-                act_steps=act_steps,
+                act_steps=args.act_steps,
+                recipe_act=recipe.horizon.act,
             )  # writes run_dir/eval.json (or eval-steps1.json, eval-act{A}.json), which table.row() reads
             rows.append(
                 {
@@ -172,7 +172,7 @@ def main() -> None:
     if args.act_steps is not None:  # refused before any stage runs, not after the training it would waste
         for path in args.recipes:
             try:
-                act_steps_for(load_recipe(path, args.set or []).horizon.model_dump(), args.act_steps)
+                resolve_act_steps(load_recipe(path, args.set or []).horizon.model_dump(), args.act_steps)
             except UserError as exc:
                 parser.error(f"{path}: {exc}")
     started = time.time()

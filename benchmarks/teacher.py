@@ -22,7 +22,7 @@ from pathlib import Path
 
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.stages.collect import collect
-from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
+from fodmp_cli.stages.evaluate import evaluate
 from fodmp_cli.stages.run import run_stage
 from fodmp_cli.stages.stamps import stage_keys
 from fodmp_cli.stages.teacher import train_teacher
@@ -106,9 +106,13 @@ def main() -> None:
                 True,
                 lambda resume, r=recipe: train_teacher(r, resume=resume, quiet=True),
             )
-            act = recipe_act_steps(run_dir, recipe.horizon.act)
             report = evaluate(
-                run_dir, episodes=args.episodes, seed=recipe.eval.seed, workers=1, quiet=True, act_steps=act
+                run_dir,
+                episodes=args.episodes,
+                seed=recipe.eval.seed,
+                workers=1,
+                quiet=True,
+                recipe_act=recipe.horizon.act,
             )
             rows.append(
                 {

@@ -10,8 +10,7 @@ import pytest
 from fodmp_cli.errors import UserError
 from fodmp_cli.runtime.policy import (
     Policy,
-    act_steps_for,
-    recipe_act_override,
+    resolve_act_steps,
     sampler_network_calls,
     sampler_with_steps,
 )
@@ -45,21 +44,19 @@ def test_sampler_steps_override_and_its_limits() -> None:
         sampler_with_steps(TEACHER, 0)
 
 
-def test_act_steps_override_and_its_limits() -> None:
+def test_one_resolver_for_the_steps_of_each_plan() -> None:
     horizon = {"obs": 2, "pred": 16, "act": 8}
-    assert act_steps_for(horizon) == 8  # the recipe's horizon.act
-    assert act_steps_for(horizon, 1) == 1 and act_steps_for(horizon, 16) == 16  # replan every step .. whole plans
+    assert resolve_act_steps(horizon) == (8, None)  # the policy's own horizon.act, no override to report
+    assert resolve_act_steps(horizon, 1) == (1, 1) and resolve_act_steps(horizon, 16) == (16, 16)
     for bad in (0, 17):
         with pytest.raises(UserError, match="has 16 steps, so execute 1 to 16"):
-            act_steps_for(horizon, bad)
-
-
-def test_the_recipes_act_overrides_only_a_policy_trained_under_another() -> None:
-    horizon = {"obs": 2, "pred": 16, "act": 8}
-    assert recipe_act_override(8, horizon) is None  # the report is then the stage's own, not an override's
-    assert recipe_act_override(4, horizon) == 4 and recipe_act_override(16, horizon) == 16
+            resolve_act_steps(horizon, bad)
+    # A recipe's act overrides only a policy trained under another (the report is then the stage's own).
+    assert resolve_act_steps(horizon, recipe_act=8) == (8, None)
+    assert resolve_act_steps(horizon, recipe_act=4) == (4, 4)
+    assert resolve_act_steps(horizon, 3, recipe_act=4) == (3, 3)  # --act-steps wins
     with pytest.raises(UserError, match=r"the recipe's horizon\.act 17: a plan of this policy has 16 steps"):
-        recipe_act_override(17, horizon)
+        resolve_act_steps(horizon, recipe_act=17)
 
 
 def test_plan_inputs_are_checked_for_shape_and_finiteness() -> None:

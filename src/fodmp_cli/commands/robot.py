@@ -110,14 +110,14 @@ def robot_command(
     # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli import registry
     from fodmp_cli.recipe import load_recipe
-    from fodmp_cli.runtime.policy import act_steps_for
+    from fodmp_cli.runtime.policy import resolve_act_steps
     from fodmp_cli.serve.robot import Robot, RobotSettings
     from fodmp_cli.serve.zenoh_config import ZenohSettings, build_config, tls_from_flags
 
     require_zenoh(zenoh_flag)
     loaded = load_recipe(recipe, overrides or [], overlays or [])
     if act_steps is not None:  # the served policy's horizon decides in the end; the recipe's catches typos now
-        act_steps_for(loaded.horizon.model_dump(), act_steps)
+        resolve_act_steps(loaded.horizon.model_dump(), act_steps)
     serve = loaded.serve
     tls = tls_from_flags(tls_root_ca, tls_cert, tls_key, tls_mutual, serve.tls)
     endpoints = tuple(connect or ()) or (() if zenoh_config is not None else tuple(serve.connect or serve.listen))

@@ -83,7 +83,7 @@ def field_reference() -> str:
                 continue
             config = registry.load(kind, info.name).Config  # type: ignore[arg-type]
             lines += ["", f"## `{section}: {{name: {info.name}}}`", ""]
-            lines += (config.__doc__ or "").strip().splitlines()[:1] + [""]
+            lines += [*(config.__doc__ or "").strip().splitlines()[:1], ""]
             lines += _table(config, f"{section}.") if config.model_fields else ["(no fields of its own)"]
     return "\n".join(lines) + "\n"
 

@@ -66,28 +66,27 @@ def sampler_with_steps(meta: Mapping[str, Any], steps: int | None) -> dict[str, 
     return sampler
 
 
-def act_steps_for(horizon: Mapping[str, Any], act_steps: int | None = None) -> int:
-    """Steps of each plan to execute before replanning: ``horizon["act"]`` (a recipe's, a policy file's or a
-    served policy's ``horizon``), or ``act_steps`` if given. Only an execution choice (training never reads it), so
-    any count from 1 to the plan's length ``horizon["pred"]`` is valid."""
-    if act_steps is None:
-        return int(horizon["act"])
-    pred = int(horizon["pred"])
-    if not 1 <= act_steps <= pred:
-        raise UserError(f"--act-steps {act_steps}: a plan of this policy has {pred} steps, so execute 1 to {pred}")
-    return int(act_steps)
+def resolve_act_steps(
+    horizon: Mapping[str, Any], act_steps: int | None = None, recipe_act: int | None = None
+) -> tuple[int, int | None]:
+    """How many steps of each plan run before the next plan takes over, for a policy of ``horizon`` (a policy
+    file's or a served policy's): ``(steps, override)``, ``override`` being what reports record (``None`` where the
+    policy's own ``horizon.act`` runs).
 
-
-def recipe_act_override(recipe_act: int, policy_horizon: Mapping[str, Any]) -> int | None:
-    """What to pass as ``act_steps`` so a policy executes its recipe's ``horizon.act``: ``None`` where the policy
-    file records that act already (its report is then the stage's own), else the recipe's act, because a policy
-    trained under another act needs no retraining to execute this one (``fodmp run`` does not retrain it)."""
-    if int(policy_horizon["act"]) == recipe_act:
-        return None
-    pred = int(policy_horizon["pred"])
-    if not 1 <= recipe_act <= pred:  # possible only against a policy of another recipe (fodmp robot)
-        raise UserError(f"the recipe's horizon.act {recipe_act}: a plan of this policy has {pred} steps")
-    return recipe_act
+    ``act_steps`` (``--act-steps``) wins; else ``recipe_act``, a recipe's ``horizon.act``, which ``fodmp run`` and
+    ``fodmp robot RECIPE`` execute whatever act the policy was trained under (training never reads it); else the
+    policy's own. Any count from 1 to the plan's length ``horizon["pred"]`` is valid.
+    """
+    pred, own = int(horizon["pred"]), int(horizon["act"])
+    if act_steps is not None:
+        if not 1 <= act_steps <= pred:
+            raise UserError(f"--act-steps {act_steps}: a plan of this policy has {pred} steps, so execute 1 to {pred}")
+        return int(act_steps), int(act_steps)
+    if recipe_act is not None and recipe_act != own:
+        if not 1 <= recipe_act <= pred:  # possible only against a policy of another recipe (fodmp robot)
+            raise UserError(f"the recipe's horizon.act {recipe_act}: a plan of this policy has {pred} steps")
+        return int(recipe_act), int(recipe_act)
+    return own, None
 
 
 def sampler_network_calls(kind: str, sampler: Mapping[str, Any]) -> int:
@@ -105,7 +104,7 @@ class Policy:
 
     ``sampler_steps`` overrides the file's sampler step count (see :func:`sampler_with_steps`); ``act_steps``
     the file's ``horizon.act``, how many steps of each plan a controller executes before it replans (see
-    :func:`act_steps_for`). Residual-MLP policies (one-step students, teachers) plan through their fused form
+    :func:`resolve_act_steps`). Residual-MLP policies (one-step students, teachers) plan through their fused form
     (``planners.py``, ``fused.py``: the same plan, to float32 rounding, in fewer calls, in numpy) unless ``fused``
     is false; :attr:`planner` says which planner plans.
     """
@@ -139,7 +138,7 @@ class Policy:
         self.model.eval()
         self.obs_steps = int(meta["horizon"]["obs"])
         self.pred_steps = int(meta["horizon"]["pred"])
-        self.act_steps = act_steps_for(meta["horizon"], act_steps)
+        self.act_steps, _ = resolve_act_steps(meta["horizon"], act_steps)
         self.dt = float(meta["control_dt"])
         self.dof = int(meta["model"]["dof"])
         self.obs_dim = int(meta["model"]["obs_dim"])

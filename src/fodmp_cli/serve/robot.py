@@ -35,7 +35,7 @@ from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.runtime.episode import run_episode
 from fodmp_cli.runtime.executor import ActivePlan, EpisodeTrace, PlanExecutor
 from fodmp_cli.runtime.metrics import wilson_interval
-from fodmp_cli.runtime.policy import act_steps_for, recipe_act_override
+from fodmp_cli.runtime.policy import resolve_act_steps
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.plan_client import Outcome, PlanClient, SentRequest, fetch_info
 from fodmp_cli.serve.zenoh_config import ZenohSettings, check_key_prefix, open_session
@@ -58,7 +58,7 @@ class RobotSettings:
     #: ask for each plan this many ticks before it starts, from the commanded state predicted for its start
     #: (0: the plan starts at the tick its request is sent, from the state then, as fodmp eval's plans do)
     lead_ticks: int = 1
-    #: steps of each plan to execute before the next one takes over; default: ``recipe_act_steps``
+    #: steps of each plan to execute before the next one takes over (``--act-steps``); default: ``recipe_act_steps``
     act_steps: int | None = None
     #: the recipe's horizon.act, executed when ``act_steps`` is unset, as ``fodmp run``'s evals do, whatever act the
     #: served policy was trained under; None: the served policy's own
@@ -174,10 +174,10 @@ class Robot:
                 )
             self.info = info
             horizon = info["horizon"]
-            self.act_override = settings.act_steps
-            if self.act_override is None and settings.recipe_act_steps is not None:
-                self.act_override = recipe_act_override(settings.recipe_act_steps, horizon)
-            self.pred_steps, self.act_steps = int(horizon["pred"]), act_steps_for(horizon, self.act_override)
+            self.act_steps, self.act_override = resolve_act_steps(
+                horizon, settings.act_steps, settings.recipe_act_steps
+            )
+            self.pred_steps = int(horizon["pred"])
             self.dt = float(info["control_dt"])
             self.tick_s = self.dt / settings.realtime_factor
             timeout = settings.request_timeout_s or max(self.pred_steps * self.tick_s, 0.05)

@@ -29,8 +29,7 @@ from fodmp_cli.runtime.metrics import wilson_interval
 from fodmp_cli.runtime.plan_source import InProcessPlanSource
 from fodmp_cli.runtime.policy import (
     Policy,
-    act_steps_for,
-    recipe_act_override,
+    resolve_act_steps,
     sampler_network_calls,
     sampler_with_steps,
 )
@@ -97,16 +96,19 @@ def evaluate(
     sampler_steps: int | None = None,
     record_inputs: Path | None = None,
     act_steps: int | None = None,
+    recipe_act: int | None = None,
 ) -> dict[str, Any]:
     """Roll the policy out on ``episodes`` seeds from ``seed``; ``sampler_steps`` overrides its sampler's step
-    count and ``act_steps`` how many steps of each plan run before a replan (the report then goes to
-    ``RUN_DIR/eval-steps{N}.json``, ``eval-act{A}.json`` or ``eval-steps{N}-act{A}.json``, never over the stage's
-    ``eval.json``); ``record_inputs`` writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`)."""
+    count and ``act_steps`` (or a recipe's ``recipe_act``, see :func:`~fodmp_cli.runtime.policy.resolve_act_steps`)
+    how many steps of each plan run before a replan (the report then goes to ``RUN_DIR/eval-steps{N}.json``,
+    ``eval-act{A}.json`` or ``eval-steps{N}-act{A}.json``, never over the stage's ``eval.json``); ``record_inputs``
+    writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`)."""
 
     policy_path = resolve_policy_path(target)
     meta = read_policy_metadata(policy_path)
     meta = {**meta, "sampler": sampler_with_steps(meta, sampler_steps)}
-    act_steps_for(meta["horizon"], act_steps)  # an out-of-range count is refused here, before any rollout
+    # An out-of-range count is refused here, before any rollout.
+    _, act_steps = resolve_act_steps(meta["horizon"], act_steps, recipe_act)
     seeds = [seed + i for i in range(episodes)]
     overlap = sorted(set(seeds) & set(meta.get("dataset_seeds", [])))
     if overlap:
@@ -155,12 +157,6 @@ def evaluate(
     return report
 
 
-def recipe_act_steps(target: Path, recipe_act: int) -> int | None:
-    """The ``act_steps`` for :func:`evaluate` that makes the policy at ``target`` execute its recipe's
-    ``horizon.act``, whatever act it was trained under (see :func:`~fodmp_cli.runtime.policy.recipe_act_override`)."""
-    return recipe_act_override(recipe_act, read_policy_metadata(resolve_policy_path(target))["horizon"])
-
-
 def check_writable(path: Path, option: str) -> None:
     """Refuse, before any rollout, an output file path (given as ``option``) that could not be written at the end."""
     if path.is_dir():
@@ -204,7 +200,7 @@ def summarize(
         "network_calls_per_plan": calls,
         "sampler": sampler,
         "sampler_steps_override": sampler_override,  # None: the policy's own sampler
-        "act_steps": act_steps_for(meta["horizon"], act_override),
+        "act_steps": resolve_act_steps(meta["horizon"], act_override)[0],
         "act_steps_override": act_override,  # None: the policy file's horizon.act
         "latency_ms": {
             "p50": float(np.percentile(plan_ms, 50)),

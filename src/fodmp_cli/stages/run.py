@@ -27,7 +27,7 @@ from fodmp_cli.errors import UserError
 from fodmp_cli.recipe import Recipe
 from fodmp_cli.stages.collect import collect
 from fodmp_cli.stages.distill import distill
-from fodmp_cli.stages.evaluate import evaluate, recipe_act_steps
+from fodmp_cli.stages.evaluate import evaluate
 from fodmp_cli.stages.stamps import (
     EVAL_SECTIONS,
     _init_teacher_key,
@@ -108,7 +108,7 @@ def record_rollouts_stage(
             out=rollouts_dir / "eval.json",
             quiet=quiet,
             record_inputs=recipe.path(rollouts.plan_inputs()),
-            act_steps=recipe_act_steps(teacher_dir, recipe.horizon.act),
+            recipe_act=recipe.horizon.act,
         )
         plans = rep["latency_ms"]["plans"]
         return {"episodes": rep["episodes"], "success_rate": rep["success_rate"], "plans": plans}
@@ -209,7 +209,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
             max_steps=recipe.eval.max_steps,
             out=eval_path,  # the stage's own report, never an override's default name (eval-act4.json is the user's)
             quiet=quiet,
-            act_steps=recipe_act_steps(run_dir, recipe.horizon.act),
+            recipe_act=recipe.horizon.act,
         )
         rep["stage_key"] = stamp_key
         atomic_write_json(eval_path, rep)
