@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from fodmp_cli.serve.robot import percentile_summary
+from fodmp_cli.runtime.metrics import percentile_summary
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = "bench/policy"

@@ -180,6 +180,11 @@ class CatchPlugin(EnvPlugin):
     def score(self, info: Mapping[str, Any]) -> float:
         return float(info.get("score", float(self.is_success(info))))
 
+    def episode_group(self, info: Mapping[str, Any]) -> str | None:
+        """The throw's difficulty level: evaluation reports give success per level (the paper's protocol)."""
+        level = info.get("difficulty")
+        return None if level is None else str(level)
+
     def render_episode(self, episode: Mapping[str, np.ndarray], seed: int, size: int = 256) -> Iterator[np.ndarray]:
         """One frame per recorded step, placing the net and the ball where ``ee_pos`` and ``ball_pos``
         say (no simulation, so the frames are the recorded states exactly); ``seed`` is not needed."""

@@ -10,13 +10,16 @@ from typing import Any
 _STEPS_REPORT = re.compile(r"eval-steps(\d+)(?:-.*)?\.json")
 
 
-def override_report_name(sampler_steps: int | None, act_steps: int | None) -> str:
-    """Eval's default file name for a report: ``eval.json`` for the policy as trained, else one that names each
-    override (``eval-steps3.json``, ``eval-act4.json``, ``eval-steps3-act4.json``), so no override's report ever
-    replaces the stage's own."""
-    parts = ([f"steps{sampler_steps}"] if sampler_steps is not None else []) + (
-        [f"act{act_steps}"] if act_steps is not None else []
-    )
+def override_report_name(
+    sampler_steps: int | None, act_steps: int | None, latency_tag: str = "", rtc: bool = False
+) -> str:
+    """Eval's default file name for a report: ``eval.json`` for the policy as trained, in lockstep, else one that
+    names each override (``eval-steps3.json``, ``eval-act4.json``, ``eval-steps3-act4.json``, ``eval-lat120ms.json``,
+    ``eval-lat169ms-rtc.json``), so no override's report ever replaces the stage's own."""
+    parts = [f"steps{sampler_steps}"] if sampler_steps is not None else []
+    parts += [f"act{act_steps}"] if act_steps is not None else []
+    parts += [latency_tag] if latency_tag else []
+    parts += ["rtc"] if rtc else []
     return f"eval-{'-'.join(parts)}.json" if parts else "eval.json"
 
 

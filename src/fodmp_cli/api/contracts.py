@@ -234,6 +234,11 @@ class EnvPlugin(ABC):
         """
         return []
 
+    def episode_group(self, info: Mapping[str, Any]) -> str | None:
+        """A label grouping episodes in evaluation reports (success per group), read from the ``info`` of the
+        episode's reset: e.g. a throw's difficulty level. ``None`` (default): no groups."""
+        return None
+
     def is_success(self, info: Mapping[str, Any]) -> bool:
         return bool(info.get("is_success", False))
 

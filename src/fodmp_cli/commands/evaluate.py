@@ -49,6 +49,33 @@ def eval_command(
             "distill.endpoint_observations; use seeds apart from the ones you evaluate on",
         ),
     ] = None,
+    latency: Annotated[
+        str | None,
+        typer.Option(
+            "--latency",
+            metavar="MODEL",
+            help="simulated inference latency: 0 (lockstep, the default unless the recipe's eval.latency says "
+            "otherwise), measured (each plan's own compute time), measured*K (K times the median plan time) or a fixed "
+            "time such as 120ms; the report defaults to RUN_DIR/eval-lat{...}.json (docs/latency.md)",
+        ),
+    ] = None,
+    lead_ticks: Annotated[
+        str | None,
+        typer.Option(
+            "--lead-ticks",
+            metavar="N|auto",
+            help="request each plan N ticks before it starts; auto (default): enough for a plan of the expected "
+            "latency to be ready when the plan in force has run its act steps",
+        ),
+    ] = None,
+    rtc: Annotated[
+        bool,
+        typer.Option(
+            "--rtc",
+            help="real-time chunking (a teacher, e.g. Diffusion Policy): the steps that execute while a chunk is "
+            "computed are frozen and the chunk inpainted toward the one in force; needs a --latency other than 0",
+        ),
+    ] = False,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -69,14 +96,23 @@ def eval_command(
         sampler_steps=sampler_steps,
         record_inputs=record_inputs,
         act_steps=act_steps,
+        latency=latency if latency is not None else str(defaults.get("latency", "0")),
+        lead=lead_ticks if lead_ticks is not None else defaults.get("lead_ticks", "auto"),
+        rtc=rtc,
     )
-    lat = report["latency_ms"]
+    lat, simulated = report["latency_ms"], report["simulated_latency"]
+    in_time = (
+        ""
+        if simulated["model"] == "0"
+        else f"; simulated latency {simulated['model']}{' with real-time chunking' if simulated['rtc'] else ''}, "
+        f"{simulated['late_plans']} of {simulated['plans']} plans late, {simulated['held_ticks']} held ticks"
+    )
     text = (
         f"{report['method']} on {report['env']}: success {report['success_rate']:.1%} "
         f"(95% CI {report['success_ci95'][0]:.1%}-{report['success_ci95'][1]:.1%}) over {report['episodes']} episodes, "
         f"mean score {report['mean_score']:.3f}, plan latency p50 {lat['p50']:.2f} ms / p99 {lat['p99']:.2f} ms "
         f"({report['network_calls_per_plan']} network calls, {lat['planner']} planner, {report['act_steps']} steps of "
-        "each plan executed)"
+        f"each plan executed{in_time})"
     )
     emit(report, as_json, text)
 

@@ -75,14 +75,15 @@ def robot_command(
         bool, typer.Option("--lockstep", help="wait for every plan before stepping (not real time; like fodmp eval)")
     ] = False,
     lead_ticks: Annotated[
-        int,
+        str,
         typer.Option(
             "--lead-ticks",
-            min=0,
-            help="request each plan this many ticks before it starts, from the commanded "
-            "state predicted for its start (0: from the state when sent)",
+            metavar="N|auto",
+            help="request each plan N ticks before it starts, from the commanded state predicted for its start (0: "
+            "from the state when sent); auto (default): enough for a reply of the measured round trip to be there "
+            "when the plan in force has run its act steps, the rule of fodmp eval --latency",
         ),
-    ] = 1,
+    ] = "auto",
     act_steps: Annotated[
         int | None,
         typer.Option(
@@ -109,6 +110,7 @@ def robot_command(
     """
     # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli import registry
+    from fodmp_cli.latency import parse_lead_ticks
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.runtime.policy import resolve_act_steps
     from fodmp_cli.serve.robot import Robot, RobotSettings
@@ -132,7 +134,7 @@ def robot_command(
         max_steps=max_steps or loaded.eval.max_steps,
         realtime_factor=realtime_factor,
         lockstep=lockstep,
-        lead_ticks=lead_ticks,
+        lead_ticks=parse_lead_ticks(lead_ticks),
         act_steps=act_steps,
         recipe_act_steps=loaded.horizon.act,
         request_timeout_s=request_timeout,

@@ -9,6 +9,9 @@ meets the boundary conditions ``pos(0) = y0, vel(0) = dy0`` at every noise level
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 
@@ -16,6 +19,36 @@ from fodmp_cli import registry
 from fodmp_cli.api import Decoder, TimeGrid
 from fodmp_cli.models.diffusion import Level, Preconditioning, sample_ode
 from fodmp_cli.models.nets import NetShapes, build_network
+
+
+@dataclass(frozen=True)
+class Guide:
+    """Training-free inpainting of a sampled trajectory toward ``target[B, T, D]`` with per-step ``weights[T]`` in
+    [0, 1] (normalized units): the denoised estimate ``D(x)`` of every ODE level is corrected by the pseudo-inverse
+    guidance of IIGDM, ``D'(x) = D(x) + min(beta, (s^2 + s_d^2) / s_d^2) J^T W (target - D(x))``, as real-time
+    chunking does (Black, Galliker, Levine 2025: weights 1 on the steps that execute during the delay, decaying
+    over the overlap, 0 beyond; ``beta`` 5)."""
+
+    target: torch.Tensor
+    weights: torch.Tensor
+    beta: float = 5.0
+
+    def denoiser(
+        self, denoise: Callable[[torch.Tensor, Level], torch.Tensor], sigma_data: float
+    ) -> Callable[[torch.Tensor, Level], torch.Tensor]:
+        weights = self.weights.view(1, -1, 1)
+
+        def guided(xt: torch.Tensor, s: Level) -> torch.Tensor:
+            with torch.enable_grad():
+                x = xt.detach().requires_grad_(True)
+                estimate = denoise(x, s)
+                residual = (weights * (self.target.to(estimate) - estimate)).detach()
+                # J^T W (target - D): the vector-Jacobian product of the denoiser at x
+                (correction,) = torch.autograd.grad(estimate, x, grad_outputs=residual)
+            scale = min(self.beta, (float(s) ** 2 + sigma_data**2) / sigma_data**2)
+            return estimate.detach() + scale * correction
+
+        return guided
 
 
 class TrajectoryDenoiser(nn.Module):
@@ -61,20 +94,29 @@ class TrajectoryDenoiser(nn.Module):
         solver: str,
         generator: torch.Generator | None = None,
         noise: torch.Tensor | None = None,
+        guide: Guide | None = None,
     ) -> torch.Tensor:
         """Multi-step sampling; returns decoder parameters ``[B, P]`` of the final trajectory.
 
-        ``noise``: the unit trajectory noise ``[B, T, D]`` to start from (drawn from ``generator`` when omitted)."""
+        ``noise``: the unit trajectory noise ``[B, T, D]`` to start from (drawn from ``generator`` when omitted).
+        ``guide``: inpaint toward a target trajectory (:class:`Guide`, real-time chunking); training-free."""
         batch = obs.shape[0]
         shape = (batch, self.shapes.pred_steps, self.shapes.dof)
         if noise is None:
             noise = torch.randn(shape, generator=generator, device=generator.device if generator else "cpu")
         x = noise.to(obs.device, obs.dtype) * float(sigmas[0])
+
+        def denoise(xt: torch.Tensor, s: Level) -> torch.Tensor:
+            return self(xt, obs, y0, dy0, s)
+
         # All steps but the last follow the ODE; the last one (to sigma 0) is the denoiser itself, whose
         # parameters are the plan. With c_skip = 0 those are E's output exactly; otherwise the skip term
         # is mixed in and fit() recovers parameters of the result (exact for the chunk decoder).
         # One float level per step for the whole batch: planning's fast path (see Preconditioning).
-        x = sample_ode(lambda xt, s: self(xt, obs, y0, dy0, s), x, sigmas[:-1], solver, scalar_levels=True)
+        step = denoise if guide is None else guide.denoiser(denoise, self.precond.sigma_data)
+        x = sample_ode(step, x, sigmas[:-1], solver, scalar_levels=True)
+        if guide is not None:  # the last level guided too, its trajectory as parameters (exact for the chunk)
+            return self.decoder.fit(step(x, float(sigmas[-2])), y0, dy0)
         return self.final_params(x, obs, y0, dy0, float(sigmas[-2]))
 
     def final_params(

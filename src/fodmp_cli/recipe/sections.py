@@ -16,9 +16,11 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 from fodmp_cli.api import PluginConfig
+from fodmp_cli.errors import UserError
+from fodmp_cli.latency import LatencyModel
 
 
 class Section(BaseModel):
@@ -367,6 +369,25 @@ class EvalSection(Section):
     seed: int = Field(1_000_000, ge=0, description="first eval episode seed; disjoint from collect seeds")
     workers: int = Field(1, ge=1, description="processes (no output depends on it)")
     max_steps: int | None = Field(None, ge=1, description="episode length; env default when unset")
+    latency: str = Field(
+        "0",
+        description="simulated inference latency: 0 (lockstep: the simulation waits for every plan), measured (each "
+        "plan's own compute time), measured*K (K times the policy's median plan time), or a fixed time such as 120ms "
+        "(docs/latency.md)",
+    )
+    lead_ticks: int | Literal["auto"] = Field(
+        "auto",
+        description="how many ticks ahead of its start a plan is requested; auto: enough for a plan of the expected "
+        "latency to be ready when the plan in force has run its horizon.act steps (0 in lockstep)",
+    )
+
+    @field_validator("latency")
+    @classmethod
+    def _latency(cls, text: str) -> str:
+        try:
+            return LatencyModel.parse(text).describe()
+        except UserError as exc:
+            raise ValueError(str(exc).removeprefix("--latency ")) from None
 
 
 class TlsSection(Section):

@@ -46,6 +46,7 @@ def run_episode(
     executor.reset(record)
     source.begin_episode(seed, record, executor)
     outcome = EpisodeOutcome(plugin, info)
+    group = plugin.episode_group(info)
     held = 0
     lead = source.lead_ticks
     for tick in range(max_steps):
@@ -66,6 +67,7 @@ def run_episode(
     return {
         "seed": seed,
         **outcome.as_dict(),
+        "group": group,
         "held_ticks": held,
         "plans_used": len(trace.seams),
         "smoothness": smoothness(np.asarray(trace.commanded), trace.seams, executor.dt),

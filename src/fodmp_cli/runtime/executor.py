@@ -88,6 +88,16 @@ class PlanExecutor:
             y, dy = (y, np.zeros_like(y)) if point is None else (point[0], (point[0] - y) / self.dt)
         return np.stack(self.history), y, dy, tick + lead
 
+    def planned_positions(self, tick: int, count: int) -> np.ndarray:
+        """``[count, D]``: what this executor will command at ticks ``tick ..`` if no other plan arrives (the plan
+        in force or pending, then a hold at its last point): what a real-time chunking request freezes."""
+        y, points = self.y_prev, []
+        for t in range(tick, tick + count):
+            point = self._point(t)
+            y = y if point is None else point[0]
+            points.append(y)
+        return np.stack(points)
+
     def offer(self, plan: ActivePlan, tick: int) -> str:
         """``accepted``, or why not: ``stale`` (not newer than the plan in force or pending) or ``expired``."""
         newest = self.pending or self.plan

@@ -3,8 +3,9 @@
 The episode loop (:func:`fodmp_cli.runtime.episode.run_episode`) asks a :class:`PlanSource` for a plan whenever
 the executor's plan in force has run its ``act`` steps, and hands it what arrived before each tick. Sources:
 
-- :class:`InProcessPlanSource`: the policy in this process, as ``fodmp eval`` runs it. Each plan is ready at the
-  tick it was requested at (lockstep: the simulation waits for it).
+- :class:`InProcessPlanSource`: the policy in this process, as ``fodmp eval`` runs it, in simulated time: a plan
+  is ready after the latency model's delay (lockstep when it is 0: the simulation waits for it);
+- :class:`RealTimeChunkingSource`: the same for a chunk teacher executed with real-time chunking;
 - the zenoh client of ``fodmp robot`` (``fodmp_cli.serve.robot``): a policy node over the network, in wall-clock
   time.
 
@@ -19,8 +20,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from fodmp_cli.latency import LatencyModel, ready_tick
 from fodmp_cli.runtime.executor import ActivePlan, PlanExecutor
-from fodmp_cli.runtime.policy import Policy
+from fodmp_cli.runtime.policy import Plan, Policy
 
 
 class PlanSource(Protocol):
@@ -54,48 +56,136 @@ class PlanSource(Protocol):
 
 
 class InProcessPlanSource:
-    """The policy in this process, planning when asked: ``fodmp eval``'s source.
+    """The policy in this process, planning when asked: ``fodmp eval``'s source, in simulated time.
 
-    Each episode reseeds the policy with the episode seed, so an episode's plans do not depend on what ran before
-    it. ``record_inputs`` keeps every plan's inputs (for ``fodmp eval --record-inputs``).
+    Each plan is computed at once but becomes available only after the latency model's delay
+    (:mod:`~fodmp_cli.latency`): at the first tick at or after ``request time + delay``. Latency ``0`` is
+    lockstep, the plan in force at its own tick. One request is in flight at a time, as on one accelerator; it is
+    issued ``lead_ticks`` ahead of the plan's start, from the commanded state the executor predicts for then
+    (:func:`~fodmp_cli.latency.lead_ticks`). Each episode reseeds the policy with the episode seed, so an
+    episode's plans do not depend on what ran before it. ``record_inputs`` keeps every plan's inputs (for ``fodmp
+    eval --record-inputs``).
     """
 
-    lead_ticks = 0
-
-    def __init__(self, policy: Policy, record_inputs: bool = False) -> None:
+    def __init__(
+        self,
+        policy: Policy,
+        latency: LatencyModel | None = None,
+        lead_ticks: int = 0,
+        record_inputs: bool = False,
+    ) -> None:
         self.policy = policy
+        self.latency = latency or LatencyModel("lockstep")
+        self.lead_ticks = lead_ticks
         self.record_inputs = record_inputs
         self._requests = 0
+        self._begin()
+
+    def _begin(self) -> None:
         self.plan_ms: list[float] = []
+        self.delay_ms: list[float] = []
         self.plan_inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.late_plans = 0  # available after the tick they start at: entered at a later point
+        self.discarded: dict[str, int] = {"stale": 0, "expired": 0}
+        self._in_flight: tuple[int, ActivePlan] | None = None  # (ready tick, plan)
 
     def begin_episode(self, seed: int, record: Mapping[str, np.ndarray], executor: PlanExecutor) -> None:
         self.policy.reseed(seed)
-        self.plan_ms, self.plan_inputs = [], []
+        self._begin()
 
     def before_tick(self, tick: int, executor: PlanExecutor) -> None:
-        pass  # every plan is offered when it is made
+        if self._in_flight is not None and self._in_flight[0] <= tick:
+            self._deliver(tick, executor)
 
     def can_request(self, tick: int) -> bool:
-        return True
+        return self._in_flight is None
+
+    def _plan(
+        self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
+    ) -> Plan:
+        return self.policy.plan(*inputs)
 
     def request(
         self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
     ) -> None:
-        plan = self.policy.plan(*inputs)
+        plan = self._plan(tick, start_tick, inputs, executor)
         self._requests += 1
+        delay = self.latency.delay_s(plan.compute_ms)
         self.plan_ms.append(plan.compute_ms)
+        self.delay_ms.append(delay * 1000.0)
         if self.record_inputs:
             self.plan_inputs.append(inputs)
-        executor.offer(ActivePlan(self._requests, start_tick, plan.pos, plan.vel), tick)
+        ready = ready_tick(tick, delay, self.policy.dt)
+        self._in_flight = (ready, ActivePlan(self._requests, self._start_tick(tick, start_tick), plan.pos, plan.vel))
+        if ready <= tick:
+            self._deliver(tick, executor)
+
+    def _start_tick(self, tick: int, start_tick: int) -> int:
+        """The tick the plan's first point belongs to (its time origin)."""
+        return start_tick
+
+    def _deliver(self, tick: int, executor: PlanExecutor) -> None:
+        assert self._in_flight is not None
+        ready, plan = self._in_flight
+        self._in_flight = None
+        if ready > plan.start_tick:
+            self.late_plans += 1
+        verdict = executor.offer(plan, tick)
+        if verdict != "accepted":
+            self.discarded[verdict] += 1
 
     def after_command(self, tick: int, executor: PlanExecutor) -> None:
         pass
 
     def episode_summary(self) -> dict[str, Any]:
-        summary: dict[str, Any] = {"plan_ms": list(self.plan_ms)}
+        summary: dict[str, Any] = {
+            "plan_ms": list(self.plan_ms),
+            "delay_ms": list(self.delay_ms),
+            "late_plans": self.late_plans,
+            "discarded_plans": dict(self.discarded),
+        }
         if self.record_inputs:
             summary["plan_inputs"] = [
                 {"obs": o.tolist(), "y0": y.tolist(), "dy0": d.tolist()} for o, y, d in self.plan_inputs
             ]
         return summary
+
+
+class RealTimeChunkingSource(InProcessPlanSource):
+    """Real-time chunking (Black, Galliker, Levine 2025) of a chunk teacher (Diffusion Policy): training-free.
+
+    A chunk is requested every ``act`` steps (``s``) and indexed from its request; the ``d`` actions that execute
+    while it is computed (``d``: ``frozen_ticks``, the expected delay in ticks) are the old chunk's, so they are
+    frozen (weight 1) and the new chunk is inpainted toward them by guidance
+    (:class:`~fodmp_cli.models.denoiser.Guide`); the next ones, up to ``H - s`` (H the chunk's length), are guided
+    with weights decaying exponentially toward the old chunk's remaining actions; the rest is free. The chunk takes
+    over at its point ``d``, continuing what was executed, and runs ``s`` steps.
+    """
+
+    def __init__(self, policy: Policy, latency: LatencyModel, frozen_ticks: int, record_inputs: bool = False) -> None:
+        super().__init__(policy, latency, lead_ticks=0, record_inputs=record_inputs)
+        self.frozen_ticks = frozen_ticks
+
+    def _start_tick(self, tick: int, start_tick: int) -> int:
+        return tick  # indexed from its request: its first d points are the frozen, already executing ones
+
+    def _plan(
+        self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
+    ) -> Plan:
+        policy = self.policy
+        target = executor.planned_positions(tick, policy.pred_steps)
+        weights = rtc_weights(policy.pred_steps, policy.act_steps, self.frozen_ticks)
+        return policy.plan(*inputs, guide=(target, weights))
+
+
+def rtc_weights(horizon: int, executed: int, delay: int) -> np.ndarray:
+    """Real-time chunking's soft mask over a chunk of ``horizon`` steps (their Eq. 5): 1 on the ``delay`` frozen
+    steps, exponentially decaying weights up to ``horizon - executed``, 0 after."""
+    delay = min(max(delay, 0), horizon)
+    end = max(horizon - executed, delay)
+    weights = np.zeros(horizon)
+    weights[:delay] = 1.0
+    for i in range(delay, end):
+        c = (end - i) / (end - delay + 1)
+        weights[i] = c * (np.exp(c) - 1) / (np.e - 1)
+    return weights

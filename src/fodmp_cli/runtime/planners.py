@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from fodmp_cli.data.normalizer import Normalizer
+from fodmp_cli.models.denoiser import Guide
 from fodmp_cli.models.diffusion import sampler_sigmas
 from fodmp_cli.runtime.fused import FusedOneStepPlan, FusedTeacherPlan, fuse_policy_model
 
@@ -57,8 +58,17 @@ class TorchPlanner:
     ) -> None:
         self.model, self.kind, self.sampler, self.sigmas, self.shapes = model, kind, dict(sampler), sigmas, shapes
 
-    @torch.inference_mode()
-    def plan(self, condition: np.ndarray, generator: torch.Generator) -> PlanArrays:
+    def plan(
+        self, condition: np.ndarray, generator: torch.Generator, guide: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> PlanArrays:
+        """``guide``: ``(target positions [B, T, D] in env units, weights [T])`` to inpaint toward (a teacher's
+        real-time chunking); it needs gradients, so only an unguided plan runs in inference mode."""
+        with torch.inference_mode(guide is None):
+            return self._plan(condition, generator, guide)
+
+    def _plan(
+        self, condition: np.ndarray, generator: torch.Generator, guide: tuple[np.ndarray, np.ndarray] | None
+    ) -> PlanArrays:
         s, batch = self.shapes, condition.shape[0]
         size = s.obs_steps * s.obs_dim
         f32 = condition.astype(np.float32)
@@ -66,13 +76,20 @@ class TorchPlanner:
         y0 = torch.from_numpy((f32[:, size : size + s.dof] - s.traj_offset) / s.traj_scale)
         dy0 = torch.from_numpy(f32[:, size + s.dof :] / s.traj_scale)
         if self.kind == "student":
+            if guide is not None:
+                raise ValueError("only a teacher's multi-step sampler can be guided (real-time chunking)")
             params = self.model.plan_params(obs, y0, dy0, self.sampler, generator)
         else:
-            params = self.model.sample(obs, y0, dy0, self.sigmas, self.sampler["solver"], generator)
-        pos_n, vel_n = self.model.decode(params, y0, dy0)
+            inpaint = None
+            if guide is not None:
+                target = (guide[0].astype(np.float32) - s.traj_offset) / s.traj_scale
+                inpaint = Guide(torch.from_numpy(target), torch.from_numpy(guide[1].astype(np.float32)))
+            params = self.model.sample(obs, y0, dy0, self.sigmas, self.sampler["solver"], generator, guide=inpaint)
+        with torch.no_grad():
+            pos_n, vel_n = self.model.decode(params, y0, dy0)
         pos = pos_n.numpy() * s.traj_scale + s.traj_offset
         vel = vel_n.numpy() * s.traj_scale
-        return params.numpy(), pos.astype(np.float64), vel.astype(np.float64)
+        return params.detach().numpy(), pos.astype(np.float64), vel.astype(np.float64)
 
 
 class FusedPlanner:
@@ -116,3 +133,11 @@ def choose_planner(
         if plan is not None:
             return FusedPlanner(plan, shapes), None
     return TorchPlanner(model, kind, sampler, sigmas, shapes), refusal
+
+
+def reference_planner(
+    model: nn.Module, kind: str, normalizer: Normalizer, sampler: Mapping[str, Any], horizon: tuple[int, int, int, int]
+) -> TorchPlanner:
+    """The torch planner of a policy whatever plans it by default: guided plans (real-time chunking) need it."""
+    sigmas = sampler_sigmas(sampler) if kind == "teacher" else None
+    return TorchPlanner(model, kind, sampler, sigmas, _Shapes(normalizer, *horizon))

@@ -20,7 +20,7 @@ from fodmp_cli.errors import UserError
 from fodmp_cli.models.denoiser import build_denoiser
 from fodmp_cli.models.diffusion import network_calls
 from fodmp_cli.models.student import build_student
-from fodmp_cli.runtime.planners import choose_planner
+from fodmp_cli.runtime.planners import TorchPlanner, choose_planner, reference_planner
 from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata
 
 # The largest magnitude a float32 holds: plans are computed in float32, so a larger input would become Inf.
@@ -149,6 +149,7 @@ class Policy:
         self._planner, self.fusion_refusal = choose_planner(
             self.model, self.kind, self.normalizer, self.sampler, horizon, fused
         )
+        self._reference: TorchPlanner | None = None  # built when a guided plan first asks for it
 
     @classmethod
     def from_file(
@@ -181,10 +182,25 @@ class Policy:
         """``obs[B, T_obs, O]``, ``y0/dy0[B, D]`` in env units -> ``params, pos[B,T,D], vel[B,T,D]``."""
         return self._planner.plan(self._condition(obs, y0, dy0), self.generator)
 
-    def plan(self, obs_history: np.ndarray, y0: np.ndarray, dy0: np.ndarray) -> Plan:
-        """One plan at batch 1 from ``obs_history[T_obs, O]``; times its network plus decode."""
+    def plan(
+        self,
+        obs_history: np.ndarray,
+        y0: np.ndarray,
+        dy0: np.ndarray,
+        guide: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> Plan:
+        """One plan at batch 1 from ``obs_history[T_obs, O]``; times its network plus decode. ``guide``:
+        ``(target positions [T, D] in env units, weights [T])`` that a teacher's plan is inpainted toward (real-time
+        chunking), on the torch planner, which the guidance's gradients need."""
         start = time.perf_counter()
-        params, pos, vel = self.plan_batch(obs_history[None], np.asarray(y0)[None], np.asarray(dy0)[None])
+        if guide is None:
+            params, pos, vel = self.plan_batch(obs_history[None], np.asarray(y0)[None], np.asarray(dy0)[None])
+        else:
+            if self._reference is None:
+                horizon = (self.obs_steps, self.obs_dim, self.pred_steps, self.dof)
+                self._reference = reference_planner(self.model, self.kind, self.normalizer, self.sampler, horizon)
+            condition = self._condition(obs_history[None], np.asarray(y0)[None], np.asarray(dy0)[None])
+            params, pos, vel = self._reference.plan(condition, self.generator, (guide[0][None], guide[1]))
         elapsed = (time.perf_counter() - start) * 1000.0
         return Plan(
             params=params[0],

@@ -7,12 +7,13 @@ through a zenoh querier with callbacks, and replies land in an inbox the loop dr
 Execution is ``fodmp eval``'s: the one executor (:class:`~fodmp_cli.runtime.executor.PlanExecutor`) on the one
 episode loop (:func:`~fodmp_cli.runtime.episode.run_episode`), this robot being the loop's plan source, with what
 real time forces: a plan is indexed by the ticks elapsed since the tick it starts at, and the robot never waits
-for the network. A request names its plan's start ``lead_ticks`` ahead (default 1) and carries the commanded state
-the robot will have reached by then, which it knows because the plan in force is deterministic; a reply within
-that lead takes over at its first point, continuous in position and velocity like an eval seam, a later one at the
-point for the current tick. The newest plan wins; a reply not newer than the plan in force is discarded as stale,
-one whose horizon has already passed as expired. When no plan covers the tick (server absent, slow or dead) the
-robot holds the last commanded position at zero velocity through ``plugin.action_from_plan`` and keeps retrying.
+for the network. A request names its plan's start ``lead_ticks`` ahead (default ``auto``: the measured round trip
+in ticks, the rule of ``fodmp eval --latency``) and carries the commanded state the robot will have reached by
+then, which it knows because the plan in force is deterministic; a reply within that lead takes over at its first
+point, continuous in position and velocity like an eval seam, a later one at the point for the current tick. The
+newest plan wins; a reply not newer than the plan in force is discarded as stale, one whose horizon has already
+passed as expired. When no plan covers the tick (server absent, slow or dead) the robot holds the last commanded
+position at zero velocity through ``plugin.action_from_plan`` and keeps retrying.
 
 ``lockstep=True`` waits for every reply before stepping (no real time, no lead): then the executed plans
 are the ones ``fodmp eval`` would execute, which the tests use to check the plumbing exactly.
@@ -27,14 +28,15 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from fodmp_cli.errors import StageError, UserError
+from fodmp_cli.latency import lead_ticks, parse_lead_ticks
 from fodmp_cli.runtime.episode import run_episode
 from fodmp_cli.runtime.executor import ActivePlan, EpisodeTrace, PlanExecutor
-from fodmp_cli.runtime.metrics import wilson_interval
+from fodmp_cli.runtime.metrics import percentile_summary, wilson_interval
 from fodmp_cli.runtime.policy import resolve_act_steps
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.plan_client import Outcome, PlanClient, SentRequest, fetch_info
@@ -57,7 +59,7 @@ class RobotSettings:
     start_timeout_s: float = 10.0
     #: ask for each plan this many ticks before it starts, from the commanded state predicted for its start
     #: (0: the plan starts at the tick its request is sent, from the state then, as fodmp eval's plans do)
-    lead_ticks: int = 1
+    lead_ticks: int | Literal["auto"] = "auto"
     #: steps of each plan to execute before the next one takes over (``--act-steps``); default: ``recipe_act_steps``
     act_steps: int | None = None
     #: the recipe's horizon.act, executed when ``act_steps`` is unset, as ``fodmp run``'s evals do, whatever act the
@@ -106,8 +108,7 @@ class Robot:
     ) -> None:
         if not settings.realtime_factor > 0:
             raise UserError(f"--realtime-factor {settings.realtime_factor}: must be > 0")
-        if settings.lead_ticks < 0:
-            raise UserError(f"--lead-ticks {settings.lead_ticks}: must be >= 0")
+        parse_lead_ticks(settings.lead_ticks)  # refused here, by name, before any connection
         self.plugin = plugin
         self.env_name = env_name
         self.env_config = env_config
@@ -232,7 +233,12 @@ class Robot:
 
     @property
     def lead_ticks(self) -> int:
-        return 0 if self.settings.lockstep else self.settings.lead_ticks
+        """The one lead rule (``fodmp_cli.latency.lead_ticks``), ``auto`` from the round trips measured so far (the
+        first plans'), as ``fodmp eval --latency`` takes it from the latency model."""
+        if self.settings.lockstep:
+            return 0
+        round_trip = float(np.median(self.stats.latency_ms)) / 1000.0 if self.stats.latency_ms else 0.0
+        return lead_ticks(self.settings.lead_ticks, round_trip, self.dt)
 
     def begin_episode(self, seed: int, record: Mapping[str, np.ndarray], executor: PlanExecutor) -> None:
         self._episode_seed, self._request_index = seed, 0
@@ -404,7 +410,8 @@ class Robot:
             "control_dt": self.dt,
             "tick_ms": self.tick_s * 1000.0,
             "initial_state": self.info["initial_state"],  # where each plan's y0, dy0 came from
-            "lead_ticks": 0 if settings.lockstep else settings.lead_ticks,
+            "lead_setting": "lockstep" if settings.lockstep else settings.lead_ticks,
+            "lead_ticks": self.lead_ticks,
             "act_steps": self.act_steps,
             "act_steps_override": self.act_override,  # None: the served policy's horizon.act
             "episodes": n,
@@ -466,20 +473,6 @@ def _quick_gil_handoff(enter: bool) -> None:
             _GIL_USERS[0] -= 1
             if _GIL_USERS[0] == 0:
                 sys.setswitchinterval(_GIL_USERS[1])
-
-
-def percentile_summary(values: list[float]) -> dict[str, float | int | None]:
-    """Count, p50, p99, mean and max of ``values`` (all None when there are none)."""
-    if not values:
-        return {"n": 0, "p50": None, "p99": None, "mean": None, "max": None}
-    arr = np.asarray(values, dtype=np.float64)
-    return {
-        "n": len(values),
-        "p50": float(np.percentile(arr, 50)),
-        "p99": float(np.percentile(arr, 99)),
-        "mean": float(arr.mean()),
-        "max": float(arr.max()),
-    }
 
 
 def _stderr(line: str) -> None:

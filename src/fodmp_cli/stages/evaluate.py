@@ -12,8 +12,10 @@ import multiprocessing as mp
 import os
 import time
 import warnings
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -21,12 +23,13 @@ from fodmp_cli import registry
 from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.data.plan_inputs import save_plan_inputs
 from fodmp_cli.errors import UserError
+from fodmp_cli.latency import LatencyModel, lead_ticks, parse_lead_ticks
 from fodmp_cli.progress import ProgressBar
 from fodmp_cli.reports import override_report_name
 from fodmp_cli.runtime.episode import run_episode
 from fodmp_cli.runtime.executor import PlanExecutor
-from fodmp_cli.runtime.metrics import wilson_interval
-from fodmp_cli.runtime.plan_source import InProcessPlanSource
+from fodmp_cli.runtime.metrics import percentile_summary, wilson_interval
+from fodmp_cli.runtime.plan_source import InProcessPlanSource, RealTimeChunkingSource
 from fodmp_cli.runtime.policy import (
     Policy,
     resolve_act_steps,
@@ -39,16 +42,43 @@ from fodmp_cli.threads import set_threads
 WARMUP_PLANS = 5
 
 
-def _rollouts(
-    policy_path: str,
-    seeds: list[int],
-    max_steps: int | None,
-    threads: int | None,
-    sampler_steps: int | None = None,
-    record_inputs: bool = False,
-    act_steps: int | None = None,
-) -> str:
-    """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries)."""
+#: plans timed before the rollouts to resolve a ``measured*K`` latency (after the warm-up)
+CALIBRATION_PLANS = 20
+
+
+@dataclass(frozen=True)
+class Execution:
+    """How the rollouts execute plans in simulated time: the latency model, the lead rule and real-time chunking;
+    crosses to the workers as JSON."""
+
+    latency: LatencyModel = field(default_factory=lambda: LatencyModel("lockstep"))
+    lead: int | Literal["auto"] = "auto"
+    rtc: bool = False
+
+    def as_json(self) -> dict[str, Any]:
+        return {"latency": asdict(self.latency), "lead": self.lead, "rtc": self.rtc}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Execution:
+        return cls(LatencyModel(**data["latency"]), data["lead"], bool(data["rtc"]))
+
+
+def _warm_up(policy: Policy, plugin: Any, env: Any, seed: int, timed: int = 0) -> list[float]:
+    """Plan ``WARMUP_PLANS`` times from the first observation of ``seed`` (first calls pay for allocation and kernel
+    selection; they are not what a robot sees), then ``timed`` more: their compute times (ms)."""
+    obs, info = env.reset(seed=seed)
+    record = plugin.record(obs, info)
+    spec = plugin.spec()
+    window = np.stack([np.asarray(record[spec.obs_key], dtype=np.float64).reshape(-1)] * policy.obs_steps)
+    y0, dy0 = (np.asarray(a, dtype=np.float64) for a in plugin.measured_trajectory_state(record))
+    for _ in range(WARMUP_PLANS):
+        policy.plan(window, y0, dy0)
+    return [policy.plan(window, y0, dy0).compute_ms for _ in range(timed)]
+
+
+def _policy_and_env(
+    policy_path: str, sampler_steps: int | None, act_steps: int | None, threads: int | None
+) -> tuple[Policy, Any, Any]:
     if threads is not None:
         # Batch-1 plans of small networks are fastest, and steadiest under load, on one thread.
         set_threads(threads)
@@ -57,9 +87,33 @@ def _rollouts(
     env_meta = policy.meta["env"]
     plugin_cls = registry.load_env(env_meta["name"])
     plugin = plugin_cls(plugin_cls.Config.model_validate(env_meta["config"]))
-    spec = plugin.spec()
-    env = plugin.make_env()
-    limit = max_steps or spec.max_episode_steps
+    return policy, plugin, plugin.make_env()
+
+
+def _calibrate(policy_path: str, seed: int, sampler_steps: int | None, threads: int | None) -> str:
+    """Worker body: the policy's median plan time (ms) after warm-up, as JSON."""
+    policy, plugin, env = _policy_and_env(policy_path, sampler_steps, None, threads)
+    try:
+        times = _warm_up(policy, plugin, env, seed, timed=CALIBRATION_PLANS)
+    finally:
+        env.close()
+    return json.dumps(float(np.median(times)))
+
+
+def _rollouts(
+    policy_path: str,
+    seeds: list[int],
+    max_steps: int | None,
+    threads: int | None,
+    sampler_steps: int | None = None,
+    record_inputs: bool = False,
+    act_steps: int | None = None,
+    execution: Mapping[str, Any] | None = None,
+) -> str:
+    """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries)."""
+    policy, plugin, env = _policy_and_env(policy_path, sampler_steps, act_steps, threads)
+    run = Execution.from_json(execution) if execution is not None else Execution()
+    limit = max_steps or plugin.spec().max_episode_steps
     executor = PlanExecutor(
         plugin,
         obs_steps=policy.obs_steps,
@@ -68,21 +122,53 @@ def _rollouts(
         dt=policy.dt,
         initial_state=policy.meta["action_mapping"]["initial_state"],
     )
-    source = InProcessPlanSource(policy, record_inputs=record_inputs)
     try:
-        # Warm-up: first calls pay for allocation and kernel selection; they are not what a robot sees.
-        obs, info = env.reset(seed=seeds[0])
-        record = plugin.record(obs, info)
-        window = np.stack([np.asarray(record[spec.obs_key], dtype=np.float64).reshape(-1)] * policy.obs_steps)
-        y0, dy0 = (np.asarray(a, dtype=np.float64) for a in plugin.measured_trajectory_state(record))
-        for _ in range(WARMUP_PLANS):
-            policy.plan(window, y0, dy0)
-        results = [run_episode(env, plugin, executor, source, seed, limit) for seed in seeds]
-        for result in results:
-            result["planner"] = policy.planner
+        timed = _warm_up(
+            policy, plugin, env, seeds[0], timed=CALIBRATION_PLANS if run.latency.kind == "measured" else 0
+        )
+        # The delay a plan is expected to take, for the lead rule: a measured latency's median of timed plans.
+        expected = run.latency.delay_s(float(np.median(timed)) if timed else 0.0)
+        lead = lead_ticks(run.lead, expected, policy.dt)
+        source: InProcessPlanSource
+        if run.rtc:
+            source = RealTimeChunkingSource(policy, run.latency, frozen_ticks=lead, record_inputs=record_inputs)
+        else:
+            source = InProcessPlanSource(policy, run.latency, lead_ticks=lead, record_inputs=record_inputs)
+        results = []
+        for seed in seeds:
+            result = run_episode(env, plugin, executor, source, seed, limit)
+            results.append({**result, "planner": policy.planner, "lead_ticks": lead})
     finally:
         env.close()
     return json.dumps(results)
+
+
+def resolve_execution(
+    policy_path: Path,
+    meta: Mapping[str, Any],
+    latency: str | LatencyModel,
+    lead: int | str,
+    rtc: bool,
+    seed: int,
+    sampler_steps: int | None,
+) -> tuple[Execution, float | None]:
+    """The execution settings checked against the policy, with a ``measured*K`` latency resolved to the fixed one
+    it stands for (timed in a process of its own, as a worker plans): ``(execution, median plan ms or None)``."""
+    model = LatencyModel.parse(latency)
+    lead_setting = parse_lead_ticks(lead)
+    if rtc and meta["kind"] != "teacher":
+        raise UserError(
+            f"--rtc (real-time chunking) guides a teacher's multi-step sampler; {policy_path} is a {meta['kind']}"
+        )
+    if rtc and model.kind == "lockstep":
+        raise UserError("--rtc executes chunks while the next one is computed: give it a --latency other than 0")
+    calibrated = None
+    if model.kind == "scaled":
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(1) as pool:
+            calibrated = json.loads(pool.apply(_calibrate, (str(policy_path), seed, sampler_steps, 1)))
+        model = model.resolved(calibrated)
+    return Execution(model, lead_setting, rtc), calibrated
 
 
 def evaluate(
@@ -97,12 +183,17 @@ def evaluate(
     record_inputs: Path | None = None,
     act_steps: int | None = None,
     recipe_act: int | None = None,
+    latency: str | LatencyModel = "0",
+    lead: int | str = "auto",
+    rtc: bool = False,
 ) -> dict[str, Any]:
     """Roll the policy out on ``episodes`` seeds from ``seed``; ``sampler_steps`` overrides its sampler's step
     count and ``act_steps`` (or a recipe's ``recipe_act``, see :func:`~fodmp_cli.runtime.policy.resolve_act_steps`)
     how many steps of each plan run before a replan (the report then goes to ``RUN_DIR/eval-steps{N}.json``,
     ``eval-act{A}.json`` or ``eval-steps{N}-act{A}.json``, never over the stage's ``eval.json``); ``record_inputs``
-    writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`)."""
+    writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`). ``latency``, ``lead`` and ``rtc``
+    execute plans in simulated time (:mod:`fodmp_cli.latency`; the report's name then says so, e.g.
+    ``eval-lat120ms.json``)."""
 
     policy_path = resolve_policy_path(target)
     meta = read_policy_metadata(policy_path)
@@ -115,12 +206,13 @@ def evaluate(
         raise UserError(f"eval seeds overlap the training episodes' seeds (e.g. {overlap[:3]}); choose another --seed")
     if record_inputs is not None:
         check_writable(record_inputs, "--record-inputs")
+    execution, calibrated = resolve_execution(policy_path, meta, latency, lead, rtc, seed, sampler_steps)
     started = time.time()
     recording = record_inputs is not None
     chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
 
     def rollout_args(chunk: list[int]) -> tuple[Any, ...]:
-        return (str(policy_path), chunk, max_steps, 1, sampler_steps, recording, act_steps)
+        return (str(policy_path), chunk, max_steps, 1, sampler_steps, recording, act_steps, execution.as_json())
 
     results: list[dict[str, Any]] = []
     with ProgressBar("eval", total=episodes, quiet=quiet) as bar:
@@ -141,7 +233,8 @@ def evaluate(
     report = summarize(
         meta, results, policy_path, time.time() - started, sampler_override=sampler_steps, act_override=act_steps
     )
-    default_name = override_report_name(sampler_steps, act_steps)
+    report["simulated_latency"] = latency_summary(execution, results, calibrated)
+    default_name = override_report_name(sampler_steps, act_steps, execution.latency.file_tag(), execution.rtc)
     out_path = out if out is not None else (target / default_name if target.is_dir() else None)
     if out_path is not None:
         atomic_write_json(out_path, report)
@@ -166,6 +259,56 @@ def check_writable(path: Path, option: str) -> None:
         parent = parent.parent
     if not os.access(parent, os.W_OK):
         raise UserError(f"{path}: cannot write there ({parent} is not writable)")
+
+
+def latency_summary(execution: Execution, results: list[dict[str, Any]], calibrated_ms: float | None) -> dict[str, Any]:
+    """What simulated time did to the plans: the latency model, the lead, the delays applied, late and discarded
+    plans, held ticks."""
+    discarded: dict[str, int] = {}
+    for r in results:
+        for reason, count in r.get("discarded_plans", {}).items():
+            discarded[reason] = discarded.get(reason, 0) + count
+    return {
+        "model": execution.latency.describe(),
+        "deterministic": execution.latency.deterministic,
+        "calibrated_plan_ms": calibrated_ms,  # measured*K: the median plan time K scales
+        "lead_setting": execution.lead,
+        "lead_ticks": sorted({int(r.get("lead_ticks", 0)) for r in results}),
+        "rtc": execution.rtc,
+        "applied_delay_ms": percentile_summary([d for r in results for d in r.get("delay_ms", [])]),
+        "plans": sum(len(r.get("delay_ms", [])) for r in results),
+        "late_plans": sum(int(r.get("late_plans", 0)) for r in results),
+        "discarded_plans": discarded,
+        "held_ticks": sum(int(r.get("held_ticks", 0)) for r in results),
+        "ticks": sum(int(r["steps"]) for r in results),
+        "definitions": {
+            "applied_delay_ms": "simulated time from a plan's request to when it became available",
+            "late_plans": "plans available only after the tick they start at: entered at a later point",
+            "discarded_plans": "plans not newer than the one in force (stale) or whose horizon had passed (expired)",
+            "held_ticks": "ticks no plan covered: the last commanded position held at zero velocity",
+        },
+    }
+
+
+def group_summary(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]] | None:
+    """Success per episode group (the env's ``episode_group``, e.g. a throw's difficulty), or None without
+    groups."""
+    groups: dict[str, list[bool]] = {}
+    for r in results:
+        if r.get("group") is not None:
+            groups.setdefault(str(r["group"]), []).append(bool(r["success"]))
+    if not groups:
+        return None
+    summary = {}
+    for name, outcomes in sorted(groups.items()):
+        low, high = wilson_interval(sum(outcomes), len(outcomes))
+        summary[name] = {
+            "episodes": len(outcomes),
+            "successes": sum(outcomes),
+            "success_rate": sum(outcomes) / len(outcomes),
+            "success_ci95": [low, high],
+        }
+    return summary
 
 
 def summarize(
@@ -221,4 +364,5 @@ def summarize(
         "model": str(policy_path),
         "model_sha256": file_sha256(policy_path),
         "seconds": seconds,
+        **({"success_by_group": groups} if (groups := group_summary(results)) is not None else {}),
     }

@@ -210,6 +210,8 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
             out=eval_path,  # the stage's own report, never an override's default name (eval-act4.json is the user's)
             quiet=quiet,
             recipe_act=recipe.horizon.act,
+            latency=recipe.eval.latency,
+            lead=recipe.eval.lead_ticks,
         )
         rep["stage_key"] = stamp_key
         atomic_write_json(eval_path, rep)
