@@ -30,14 +30,19 @@ from fodmp_cli.stages.evaluate import evaluate
 
 
 @pytest.mark.slow
-def test_realtime_robot_success_matches_eval(tmp_path_factory: pytest.TempPathFactory) -> None:
+@pytest.mark.parametrize("latency", ["0", "measured"])
+def test_realtime_robot_success_matches_eval(tmp_path_factory: pytest.TempPathFactory, latency: str) -> None:
+    """In lockstep and in simulated time at the policy's measured latency (the one executor both run: a real-time
+    robot's plans arrive after their round trip, an eval's after their compute time, each a lead ahead)."""
     given = os.environ.get("FODMP_SERVE_STUDENT")
     student = resolve_policy_path(Path(given)) if given else tiny_student(tmp_path_factory)
     recipe = load_recipe(os.environ.get("FODMP_SERVE_RECIPE", str(RECIPE)))
     episodes = int(os.environ.get("FODMP_SERVE_EPISODES", "20"))
     seed = 3_000_000
     out = tmp_path_factory.mktemp("eval") / "eval.json"
-    evaluated = evaluate(student, episodes=episodes, seed=seed, max_steps=recipe.eval.max_steps, out=out, quiet=True)
+    evaluated = evaluate(
+        student, episodes=episodes, seed=seed, max_steps=recipe.eval.max_steps, out=out, quiet=True, latency=latency
+    )
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = PolicyServer(
