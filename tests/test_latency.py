@@ -256,3 +256,22 @@ def test_the_cli_refuses_bad_latency_flags_by_name(student: Path, args: list[str
     )
     assert done.returncode == 2 and message in done.stderr and "Traceback" not in done.stderr, done.stderr
     assert json.loads(done.stdout or "null") is None
+
+
+def test_eval_records_videos_and_the_first_episodes_motion(student: Path, tmp_path: Path) -> None:
+    import imageio.v3 as iio
+
+    from fodmp_cli.stages.evaluate import evaluate
+
+    out = tmp_path / "eval.json"
+    report = evaluate(student, episodes=2, seed=1_000_000, max_steps=12, out=out, quiet=True, video=1)
+    (video,) = report["videos"]
+    assert video == str(tmp_path / "videos" / "eval-seed1000000.gif")
+    frames = iio.imread(video, index=None)
+    assert frames.shape[0] == report["episode_steps"][0] + 1 and frames.shape[-1] == 3  # the reset, then every step
+    trace = report["trace"]
+    assert trace["seed"] == 1_000_000 and len(trace["commanded"]) == report["episode_steps"][0]
+    assert trace["seams"][0] == 0 and trace["dt"] > 0
+    # Rendering changes nothing about the rollout.
+    plain = evaluate(student, episodes=2, seed=1_000_000, max_steps=12, out=tmp_path / "plain.json", quiet=True)
+    assert plain["scores_by_seed"] == report["scores_by_seed"] and plain["trace"] == report["trace"]

@@ -76,6 +76,15 @@ def eval_command(
             "computed are frozen and the chunk inpainted toward the one in force; needs a --latency other than 0",
         ),
     ] = False,
+    video: Annotated[
+        int,
+        typer.Option(
+            "--video",
+            min=0,
+            metavar="N",
+            help="record the first N episodes as GIFs (RUN_DIR/videos/<report>-seed<S>.gif) at the env's frame rate",
+        ),
+    ] = 0,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -99,6 +108,7 @@ def eval_command(
         latency=latency if latency is not None else str(defaults.get("latency", "0")),
         lead=lead_ticks if lead_ticks is not None else defaults.get("lead_ticks", "auto"),
         rtc=rtc,
+        video=video,
     )
     lat, simulated = report["latency_ms"], report["simulated_latency"]
     in_time = (

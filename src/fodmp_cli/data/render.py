@@ -6,6 +6,7 @@ import os
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 import imageio.v2 as iio2
 import imageio.v3 as iio
@@ -135,6 +136,28 @@ def render_episode(
         checked = _tap(checked, on_frame)
     count = write_video(checked, out, fps)
     return {"path": str(out), "episode": index, "frames": count, "fps": fps, "size": size, "env": type(plugin).__name__}
+
+
+class FrameRecorder:
+    """Wraps a gymnasium env made with ``render_mode="rgb_array"``: every reset and step also keeps the rendered
+    frame (``fodmp eval --video``), leaving the env's dynamics as they are."""
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+        self.frames: list[np.ndarray] = []
+
+    def reset(self, **kwargs: Any) -> tuple[Any, Any]:
+        out = self.env.reset(**kwargs)
+        self.frames = [np.asarray(self.env.render())]
+        return out
+
+    def step(self, action: Any) -> tuple[Any, ...]:
+        out = self.env.step(action)
+        self.frames.append(np.asarray(self.env.render()))
+        return out
+
+    def close(self) -> None:
+        self.env.close()
 
 
 def _tap(frames: Iterator[np.ndarray], callback: Callable[[], None]) -> Iterator[np.ndarray]:

@@ -71,5 +71,7 @@ def run_episode(
         "held_ticks": held,
         "plans_used": len(trace.seams),
         "smoothness": smoothness(np.asarray(trace.commanded), trace.seams, executor.dt),
+        # what was commanded each tick and where plans took over (reports plot one episode's motion)
+        "trace": {"dt": executor.dt, "commanded": np.asarray(trace.commanded).tolist(), "seams": list(trace.seams)},
         **source.episode_summary(),
     }

@@ -190,9 +190,12 @@ class Robot:
             limit = settings.max_steps or self.spec.max_episode_steps
             episodes = []
             self.traces: list[EpisodeTrace] = []
+            self.first_trace: dict[str, Any] | None = None
             for index, seed in enumerate(seeds):
                 self._episode_index = index
                 episode = run_episode(env, self.plugin, executor, self, seed, limit)
+                trace = episode.pop("trace")  # the report keeps the first episode's motion, not every one's
+                self.first_trace = self.first_trace or {"seed": seed, **trace}
                 self.stats.ticks += episode["steps"]
                 self.stats.held_ticks += episode["held_ticks"]
                 self.stats.missed_ticks += episode["missed_ticks"]
@@ -446,6 +449,7 @@ class Robot:
             if n
             else {},
             "per_episode": episodes,
+            "trace": getattr(self, "first_trace", None),
             "definitions": {
                 "request_to_reply": "robot clock, request sent to reply decoded (includes server compute)",
                 "plan_age_at_use": "request sent to the tick that first executes the plan",

@@ -22,7 +22,8 @@ import numpy as np
 from fodmp_cli import registry
 from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.data.plan_inputs import save_plan_inputs
-from fodmp_cli.errors import UserError
+from fodmp_cli.data.render import FrameRecorder, write_video
+from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.latency import LatencyModel, lead_ticks, parse_lead_ticks
 from fodmp_cli.progress import ProgressBar
 from fodmp_cli.reports import override_report_name
@@ -109,8 +110,10 @@ def _rollouts(
     record_inputs: bool = False,
     act_steps: int | None = None,
     execution: Mapping[str, Any] | None = None,
+    videos: Mapping[str, str] | None = None,
 ) -> str:
-    """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries)."""
+    """Worker body: JSON in, JSON out (no pickled objects of ours cross process boundaries). ``videos`` maps episode
+    seeds (as text) to the GIF or MP4 paths their rollouts are recorded to."""
     policy, plugin, env = _policy_and_env(policy_path, sampler_steps, act_steps, threads)
     run = Execution.from_json(execution) if execution is not None else Execution()
     limit = max_steps or plugin.spec().max_episode_steps
@@ -136,11 +139,31 @@ def _rollouts(
             source = InProcessPlanSource(policy, run.latency, lead_ticks=lead, record_inputs=record_inputs)
         results = []
         for seed in seeds:
-            result = run_episode(env, plugin, executor, source, seed, limit)
+            video = (videos or {}).get(str(seed))
+            if video is None:
+                result = run_episode(env, plugin, executor, source, seed, limit)
+            else:
+                result = _recorded_episode(plugin, executor, source, seed, limit, Path(video))
             results.append({**result, "planner": policy.planner, "lead_ticks": lead})
     finally:
         env.close()
     return json.dumps(results)
+
+
+def _recorded_episode(
+    plugin: Any, executor: PlanExecutor, source: InProcessPlanSource, seed: int, limit: int, video: Path
+) -> dict[str, Any]:
+    """One episode on an env that renders every step, written to ``video`` at the env's control rate."""
+    env = FrameRecorder(plugin.make_env(render_mode="rgb_array"))
+    try:
+        result = run_episode(env, plugin, executor, source, seed, limit)
+    finally:
+        env.close()
+    try:
+        write_video(env.frames, video, fps=1.0 / executor.dt)
+    except (OSError, ValueError) as exc:  # a video that cannot be written must not cost the evaluation
+        raise StageError(f"{video}: cannot write the episode's video ({exc})") from None
+    return {**result, "video": str(video)}
 
 
 def resolve_execution(
@@ -186,6 +209,7 @@ def evaluate(
     latency: str | LatencyModel = "0",
     lead: int | str = "auto",
     rtc: bool = False,
+    video: int = 0,
 ) -> dict[str, Any]:
     """Roll the policy out on ``episodes`` seeds from ``seed``; ``sampler_steps`` overrides its sampler's step
     count and ``act_steps`` (or a recipe's ``recipe_act``, see :func:`~fodmp_cli.runtime.policy.resolve_act_steps`)
@@ -193,7 +217,8 @@ def evaluate(
     ``eval-act{A}.json`` or ``eval-steps{N}-act{A}.json``, never over the stage's ``eval.json``); ``record_inputs``
     writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`). ``latency``, ``lead`` and ``rtc``
     execute plans in simulated time (:mod:`fodmp_cli.latency`; the report's name then says so, e.g.
-    ``eval-lat120ms.json``)."""
+    ``eval-lat120ms.json``). ``video`` records the first that many episodes as GIFs beside the report (or in
+    ``videos/`` of the working directory for a policy file evaluated without ``out``)."""
 
     policy_path = resolve_policy_path(target)
     meta = read_policy_metadata(policy_path)
@@ -211,8 +236,17 @@ def evaluate(
     recording = record_inputs is not None
     chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
 
+    default_name = override_report_name(sampler_steps, act_steps, execution.latency.file_tag(), execution.rtc)
+    out_path = out if out is not None else (target / default_name if target.is_dir() else None)
+    video_dir = out_path.parent / "videos" if out_path is not None else Path("videos")
+    stem = out_path.stem if out_path is not None else default_name.removesuffix(".json")
+    videos = {str(s): str(video_dir / f"{stem}-seed{s}.gif") for s in seeds[: max(video, 0)]}
+    if videos:
+        check_writable(video_dir / "probe.gif", "--video")
+
     def rollout_args(chunk: list[int]) -> tuple[Any, ...]:
-        return (str(policy_path), chunk, max_steps, 1, sampler_steps, recording, act_steps, execution.as_json())
+        mine = {s: p for s, p in videos.items() if int(s) in chunk}
+        return (str(policy_path), chunk, max_steps, 1, sampler_steps, recording, act_steps, execution.as_json(), mine)
 
     results: list[dict[str, Any]] = []
     with ProgressBar("eval", total=episodes, quiet=quiet) as bar:
@@ -230,12 +264,17 @@ def evaluate(
                     bar.advance(len(part), status=f"success {sum(r['success'] for r in results)}/{len(results)}")
     results.sort(key=lambda r: r["seed"])
     rows = [row for r in results for row in r.pop("plan_inputs", [])]
+    first_trace = results[0]["trace"]
+    for r in results:
+        r.pop("trace")
+    results[0]["trace"] = first_trace
     report = summarize(
         meta, results, policy_path, time.time() - started, sampler_override=sampler_steps, act_override=act_steps
     )
     report["simulated_latency"] = latency_summary(execution, results, calibrated)
-    default_name = override_report_name(sampler_steps, act_steps, execution.latency.file_tag(), execution.rtc)
-    out_path = out if out is not None else (target / default_name if target.is_dir() else None)
+    report["trace"] = {"seed": results[0]["seed"], **results[0]["trace"]}  # the first episode's motion
+    if videos:
+        report["videos"] = [r["video"] for r in results if "video" in r]
     if out_path is not None:
         atomic_write_json(out_path, report)
         report["written_to"] = str(out_path)
