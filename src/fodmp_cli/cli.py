@@ -16,7 +16,6 @@ from fodmp_cli.commands.options import JsonFlag, OverlayFlag, RecipeArg, SetFlag
 from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import StageError, UserError
 from fodmp_cli.process_exit import exit_process
-from fodmp_cli.recipe import load_recipe
 
 app = typer.Typer(
     name="fodmp",
@@ -70,6 +69,9 @@ def validate_command(
     recipe: RecipeArg, overrides: SetFlag = None, overlays: OverlayFlag = None, as_json: JsonFlag = False
 ) -> None:
     """Load a recipe, merge --overlay files, apply --set overrides and print the fully resolved recipe."""
+    # Imported when the command runs: recipes validate plugin configs, whose classes import torch.
+    from fodmp_cli.recipe import load_recipe
+
     resolved = load_recipe(recipe, overrides or [], overlays or []).resolved()
     emit(resolved, as_json)
 

@@ -9,15 +9,17 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from fodmp_cli.api import Decoder, EnvPlugin
+if TYPE_CHECKING:
+    from fodmp_cli.api import Decoder, EnvPlugin
 
 DECODER_GROUP = "fodmp.decoders"
 ENV_GROUP = "fodmp.envs"
 PluginKind = Literal["decoder", "env"]
 _GROUPS: dict[PluginKind, str] = {"decoder": DECODER_GROUP, "env": ENV_GROUP}
-_BASES: dict[PluginKind, type] = {"decoder": Decoder, "env": EnvPlugin}
+#: the base class each kind of plugin subclasses, by its name in fodmp_cli.api
+_BASES: dict[PluginKind, str] = {"decoder": "Decoder", "env": "EnvPlugin"}
 
 
 class PluginError(LookupError):
@@ -87,7 +89,11 @@ def load(kind: PluginKind, name: str) -> type:
         cls = ep.load()
     except Exception as exc:  # a broken third-party plugin must not take the CLI down with a traceback
         raise PluginError(f"{kind} plugin {name!r} ({ep.value}) failed to import: {exc}") from exc
-    base = _BASES[kind]
+    # The api's contracts import torch: looked up only here, once a plugin is loaded (which has imported them itself),
+    # so listing plugins or printing help never imports torch.
+    from fodmp_cli import api
+
+    base = getattr(api, _BASES[kind])
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise PluginError(f"{kind} plugin {name!r} ({ep.value}) is not a subclass of fodmp_cli.api.{base.__name__}")
     return cls
