@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import zenoh
 
+from fodmp_cli.api import LinearBasisDecoder
 from fodmp_cli.errors import StageError
 from fodmp_cli.serve import wire
 from fodmp_cli.serve.zenoh_config import ZenohSettings, check_key_prefix, open_session
@@ -53,7 +54,9 @@ class PlanService:
         self.last_compute_ms = 0.0
 
     def handle(self, payload: Any, received: float) -> tuple[bool, bytes, str | None]:
-        """``payload``: bytes or zenoh ZBytes. Returns ``(ok, reply frame, error code or None)``."""
+        """``payload``: bytes or zenoh ZBytes. Returns ``(ok, reply frame, error code or None)``; never raises: any
+        failure on one request, expected or not, becomes that request's error reply."""
+        request: wire.PlanRequest | None = None
         try:
             size = len(payload) if payload is not None else 0
             if size == 0:
@@ -65,13 +68,14 @@ class PlanService:
             data = payload if isinstance(payload, bytes | bytearray | memoryview) else payload.to_bytes()
             request = wire.decode_plan_request(data, self.max_request_bytes)
             wire.check_plan_shapes(request, self.obs_shape, self.dof)
+            return True, self._plan(request, received), None
         except wire.WireError as exc:
             return False, wire.encode_error(exc.code, exc.message, exc.request_id, received, time.time()), exc.code
-        try:
-            return True, self._plan(request, received), None
-        except Exception as exc:  # a well-formed request the model could not plan: report, keep serving
-            message = f"planning failed: {type(exc).__name__}: {exc}"[:500]
-            return False, wire.encode_error("internal", message, request.request_id, received, time.time()), "internal"
+        except Exception as exc:  # the node's own failure (reading or planning): report it, keep serving
+            stage = "reading the request" if request is None else "planning"
+            message = f"{stage} failed: {type(exc).__name__}: {exc}"[:500]
+            rid = request.request_id if request is not None else None
+            return False, wire.encode_error("internal", message, rid, received, time.time()), "internal"
 
     def _plan(self, request: wire.PlanRequest, received: float) -> bytes:
         policy = self.policy
@@ -82,11 +86,50 @@ class PlanService:
             policy.generator = self._stream
         start = time.perf_counter()
         self._obs[0], self._y0[0], self._dy0[0] = request.obs, request.y0, request.dy0
-        params, pos, vel = policy.plan_batch(self._obs, self._y0, self._dy0)
+        # Finite inputs far from the training data (near float32's limit) can overflow inside the network: such a
+        # plan is refused below (never sent as an ok one), so numpy's warnings would only repeat that on stderr.
+        with np.errstate(over="ignore", invalid="ignore"):
+            params, pos, vel = policy.plan_batch(self._obs, self._y0, self._dy0)
         compute_ms = self.last_compute_ms = (time.perf_counter() - start) * 1000.0
+        for name, array in (("params", params), ("pos", pos), ("vel", vel)):
+            if not np.isfinite(array).all():
+                raise wire.WireError(
+                    "non_finite_plan",
+                    f"the model planned NaN or Inf {name} from this request (its inputs are far outside what the "
+                    "model was trained on)",
+                    request.request_id,
+                )
         return wire.encode_plan_reply(
             request, received, time.time(), compute_ms, self.model_sha256, params[0], self.times, pos[0], vel[0]
         )
+
+
+def decoder_info(policy: Any) -> dict[str, Any]:
+    """What a robot needs to decode a reply's ``params`` on board (docs/wire-format.md, "Decoding params on board"):
+    the decoder and its time grid, the parameter layout, the trajectory normalizer (``params`` live in the model's
+    normalized space), and for a decoder linear in its parameters its per-DoF basis at the plan's times."""
+    decoder = policy.model.decoder
+    dof, num_params = int(policy.dof), int(decoder.num_params)
+    described = policy.meta["model"]["decoder"]
+    info: dict[str, Any] = {
+        "name": described["name"],
+        "config": described["config"],
+        "dt": float(decoder.grid.dt),
+        "steps": int(decoder.grid.steps),
+        "num_params": num_params,
+        "params_space": "normalized",
+        "trajectory_normalizer": {
+            "offset": policy.normalizer.offsets["traj"].tolist(),
+            "scale": policy.normalizer.scales["traj"].tolist(),
+        },
+        "layout": None,
+        "linear_basis": None,
+    }
+    if isinstance(decoder, LinearBasisDecoder):
+        basis = decoder.basis_at(decoder.grid.times(torch.float64))
+        info["layout"] = f"dof-major: params[d * {num_params // dof} + k] is parameter k of DoF d"
+        info["linear_basis"] = {name: getattr(basis, name).tolist() for name in basis.__dataclass_fields__}
+    return info
 
 
 def server_info(policy: Any, policy_path: Path, model_sha256: str, key: str, max_request_bytes: int) -> dict[str, Any]:
@@ -108,6 +151,7 @@ def server_info(policy: Any, policy_path: Path, model_sha256: str, key: str, max
         "initial_state": meta.get("action_mapping", {}).get("initial_state", "commanded"),
         "max_request_bytes": max_request_bytes,
         "request_seeds": "a request's optional 'seed' seeds that plan's noise; without one the server's stream is used",
+        "decoder": decoder_info(policy),
         "metadata": meta,
     }
 
@@ -152,6 +196,27 @@ class ServeLog:
 
     def summary(self) -> dict[str, Any]:
         return {"requests": self.requests, "plans": self.plans, "errors": dict(self.errors)}
+
+
+def answer(query: Any, service: PlanService, log: ServeLog, plan_key: str, say: Callable[[str], None]) -> None:
+    """One query's reply. Nothing one request does stops the plan worker: a reply zenoh cannot send (the robot gone,
+    the query timed out) is logged and the next request served."""
+    ok, frame, code = service.handle(query.payload, time.time())
+    try:
+        if ok:
+            query.reply(plan_key, frame)
+        else:
+            query.reply_err(frame)
+    except Exception as exc:  # zenoh.ZError: the message is all it says
+        say(f"fodmp serve: could not send a reply: {exc}")
+    finally:
+        # Dropping the query sends the final reply marker: without it the robot waits for its timeout.
+        with contextlib.suppress(Exception):
+            query.drop()
+    if ok:
+        log.plan(service.last_compute_ms)
+    else:
+        log.error(code or "internal", frame)
 
 
 class PolicyServer:
@@ -224,19 +289,7 @@ class PolicyServer:
             self._warm_up()
             ready.set()
             for query in queryable:  # ends when the queryable is undeclared
-                try:
-                    ok, frame, code = self.service.handle(query.payload, time.time())
-                    if ok:
-                        query.reply(plan_key, frame)
-                    else:
-                        query.reply_err(frame)
-                finally:
-                    # Dropping the query sends the final reply marker: without it the robot waits for its timeout.
-                    query.drop()
-                if ok:
-                    self.log.plan(self.service.last_compute_ms)
-                else:
-                    self.log.error(code or "internal", frame)
+                answer(query, self.service, self.log, plan_key, self._log_line)
         except BaseException as exc:  # surfaced through is_alive()/failure
             self.failure = exc
             self._log_line(f"fodmp serve: plan worker stopped: {type(exc).__name__}: {exc}")

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,6 +40,12 @@ MAX_RANK = 4
 #: request ids and seeds stay below 2**53 so every JSON implementation reads them exactly
 MAX_JSON_INT = 2**53 - 1
 MAX_REQUEST_ID_CHARS = 128
+#: deepest nesting of arrays and objects a header may have (a plan request's is 4); checked before parsing, so a
+#: header of 60,000 brackets is refused instead of exhausting the parser's recursion
+MAX_HEADER_DEPTH = 32
+#: longest number literal a header may hold (2^53 has 16 digits); a 5000-digit integer is refused before Python
+#: converts it (which costs quadratic time, and raises past 4300 digits)
+MAX_NUMBER_CHARS = 64
 F32 = np.dtype("<f4")
 
 #: error codes a policy node answers with, and what each means
@@ -50,7 +57,8 @@ ERROR_CODES: dict[str, str] = {
     "bad_type": "the message type is not plan_request",
     "bad_shape": "an array is missing, unexpected, or its shape does not match the model",
     "non_finite": "an array or the client timestamp contains NaN or Inf",
-    "internal": "the server failed while planning; the request itself was well formed",
+    "non_finite_plan": "the model planned NaN or Inf from this request (inputs far outside what it was trained on)",
+    "internal": "the server failed on this request for a reason of its own; it keeps serving",
 }
 
 
@@ -125,6 +133,46 @@ def _reject_constant(name: str) -> Any:
     raise WireError("non_finite", f"header contains {name}; JSON numbers must be finite")
 
 
+def _bounded_number(convert: Callable[[str], int | float]) -> Callable[[str], int | float]:
+    def parse(text: str) -> int | float:
+        if len(text) > MAX_NUMBER_CHARS:
+            raise WireError(
+                "bad_header", f"header holds a number of {len(text)} characters (at most {MAX_NUMBER_CHARS})"
+            )
+        return convert(text)
+
+    return parse
+
+
+_PARSE_INT, _PARSE_FLOAT = _bounded_number(int), _bounded_number(float)
+
+
+# JSON strings (escapes included): brackets inside them do not nest
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+
+
+def header_depth(raw: bytes) -> int:
+    """The deepest nesting of arrays and objects in the JSON text ``raw`` (0 for a bare number or string)."""
+    stripped = np.frombuffer(_JSON_STRING.sub(b'""', raw), dtype=np.uint8)
+    steps = np.isin(stripped, (ord("["), ord("{"))).astype(np.int64) - np.isin(stripped, (ord("]"), ord("}")))
+    return int(np.cumsum(steps).max(initial=0))
+
+
+def _parse_header(raw: bytes) -> Any:
+    # A header cannot nest deeper than it has brackets: the exact scan runs only for unusual headers.
+    if raw.count(b"[") + raw.count(b"{") > MAX_HEADER_DEPTH and header_depth(raw) > MAX_HEADER_DEPTH:
+        raise WireError("bad_header", f"header nests arrays or objects deeper than {MAX_HEADER_DEPTH} levels")
+    try:
+        return json.loads(
+            raw.decode("utf-8"),
+            parse_constant=_reject_constant,
+            parse_int=_PARSE_INT,
+            parse_float=_PARSE_FLOAT,
+        )
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise WireError("bad_header", f"header is not UTF-8 JSON ({exc})") from None
+
+
 def decode_frame(data: bytes | bytearray | memoryview, max_bytes: int | None = None) -> Frame:
     """Parse and check a frame's structure (not what its message type requires); raises :class:`WireError`."""
     size = len(data)
@@ -145,11 +193,7 @@ def decode_frame(data: bytes | bytearray | memoryview, max_bytes: int | None = N
         raise WireError(
             "bad_frame", f"header length {header_len} does not fit a {size}-byte frame (limit {MAX_HEADER_BYTES})"
         )
-    raw = bytes(data[PREFIX.size : PREFIX.size + header_len])
-    try:
-        header = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise WireError("bad_header", f"header is not UTF-8 JSON ({exc})") from None
+    header = _parse_header(bytes(data[PREFIX.size : PREFIX.size + header_len]))
     if not isinstance(header, dict):
         raise WireError("bad_header", f"header must be a JSON object, got {type(header).__name__}")
     specs = _array_specs(header)
