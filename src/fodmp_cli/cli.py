@@ -6,19 +6,50 @@ Exit codes: 0 success, 1 failure at run time, 2 bad input (usage, recipe, file).
 
 from __future__ import annotations
 
-from typing import Annotated
+import signal
+from typing import Annotated, Any
 
 import typer
+from typer.core import TyperGroup
 
 from fodmp_cli import __version__, registry
 from fodmp_cli.commands import register_all
 from fodmp_cli.commands.options import JsonFlag, OverlayFlag, RecipeArg, SetFlag
 from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import StageError, UserError
+from fodmp_cli.interrupts import Interrupted
 from fodmp_cli.process_exit import exit_process
+
+
+def _interrupt_exit_code(exc: KeyboardInterrupt) -> int:
+    """Say what was interrupted (Ctrl-C, or SIGTERM where a stage turned it into an interrupt) and return the
+    shell's exit code for the signal."""
+    typer.echo(f"interrupted: {exc}" if str(exc) else "interrupted", err=True)
+    return exc.exit_code if isinstance(exc, Interrupted) else 128 + signal.SIGINT
+
+
+class FodmpGroup(TyperGroup):
+    """``fodmp`` and its command groups. An interrupt inside a command is reported here: typer would turn it into
+    a bare exit code before :func:`main` could say what stopped where."""
+
+    def invoke(self, ctx: Any) -> Any:
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt as exc:
+            raise typer.Exit(_interrupt_exit_code(exc)) from None
+
+
+def _use_fodmp_classes(typer_app: typer.Typer) -> None:
+    """Build every registered group with :class:`FodmpGroup`."""
+    for group in typer_app.registered_groups:
+        group.cls = FodmpGroup
+        if group.typer_instance is not None:
+            _use_fodmp_classes(group.typer_instance)
+
 
 app = typer.Typer(
     name="fodmp",
+    cls=FodmpGroup,
     help="FODMP: fast one-step diffusion of movement primitives. Pipeline stages configured by YAML recipes.",
     no_args_is_help=True,
     add_completion=False,
@@ -77,6 +108,7 @@ def validate_command(
 
 
 register_all(app)
+_use_fodmp_classes(app)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,9 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     except StageError as exc:
         typer.echo(f"error: {exc}", err=True)
         return 1
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        return 130
+    except KeyboardInterrupt as exc:  # outside a command (FodmpGroup reports those inside one)
+        return _interrupt_exit_code(exc)
     except Exception as exc:
         # Usage errors (typer >= 0.2x vendors click; older releases depend on it).
         try:
@@ -107,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             typer.echo("aborted", err=True)
             return 1
         raise
-    # Outside standalone mode typer returns Ctrl-C's exit code (130) instead of raising it.
+    # Outside standalone mode typer returns an exit code (FodmpGroup's after an interrupt) instead of raising it.
     return result if isinstance(result, int) else 0
 
 

@@ -3,7 +3,8 @@
 AdamW with linear warm-up then cosine decay (a pure function of the step), gradient-norm clipping, an EMA
 of the model for evaluation and export plus optional fixed-decay EMAs (the consistency target network),
 metrics in ``metrics.jsonl``, a progress bar, atomic checkpoints that resume bit-exactly after a SIGKILL,
-and data parallelism across the processes ``torchrun`` starts.
+Ctrl-C and SIGTERM that stop with a message saying which checkpoint ``--resume`` continues from, and data
+parallelism across the processes ``torchrun`` starts.
 
 A stage supplies the model and a :class:`TrainTask` (batches and loss); everything about optimisation,
 reproducibility and files lives here.
@@ -19,6 +20,7 @@ import math
 import os
 import random
 import re
+import signal
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -35,6 +37,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from fodmp_cli.artifacts import atomic_save_safetensors, atomic_write_bytes
 from fodmp_cli.errors import StageError
+from fodmp_cli.interrupts import Interrupted, signal_number_of, sigterm_interrupts
 from fodmp_cli.process_exit import mark_process_group_used
 from fodmp_cli.progress import ProgressBar
 from fodmp_cli.recipe import DistillSection, TeacherSection
@@ -132,6 +135,30 @@ class TrainTask(Protocol):
     def validation_loss(
         self, model: torch.nn.Module, generator: torch.Generator, device: torch.device
     ) -> float | None: ...
+
+
+class TrainingInterrupted(Interrupted):
+    """Ctrl-C or SIGTERM stopped :func:`train`: the message names the step reached, the last complete checkpoint
+    (intact: checkpoints are committed atomically) and ``--resume``."""
+
+
+def _interrupted(
+    exc: KeyboardInterrupt, description: str, step: int | None, total: int, store: CheckpointStore
+) -> TrainingInterrupted:
+    """``exc`` (Ctrl-C, or SIGTERM by :func:`~fodmp_cli.interrupts.sigterm_interrupts`) said in full: where it stopped
+    (``step``, None outside the loop) and what ``--resume`` continues from."""
+    signum = signal_number_of(exc)
+    where = f"at step {step} of {total}" if step is not None else f"(training to {total} steps)"
+    committed = store.pointer_step()
+    if committed is None:
+        then = "no checkpoint was complete yet: --resume starts it over"
+    else:
+        then = (
+            f"the last complete checkpoint, step {committed} ({store.meta_path(committed)}), is intact: the same "
+            "command with --resume continues from it"
+        )
+    message = f"{description} stopped {where} by {signal.Signals(signum).name}; {then} (fodmp run resumes by itself)"
+    return TrainingInterrupted(message, signum)
 
 
 @dataclass
@@ -590,35 +617,40 @@ def train(
         mark_process_group_used()
     lock: IO[str] | None = None
     try:
-        # Rank 0 alone looks at the run directory (the other ranks may not even see it) and tells the rest.
-        problem = _OK
-        if ranks.main:
-            if not resume and store.has_any():
-                problem = _EXISTING_RUN
-            else:
-                run_dir.mkdir(parents=True, exist_ok=True)
-                lock = _lock_run_dir(run_dir)
-                problem = _OK if lock is not None else _LOCKED
-        problem = _broadcast_int(problem, ranks, dev)
-        if problem == _EXISTING_RUN:
-            raise ValueError(
-                f"{run_dir} already holds checkpoints of a training run; pass --resume to "
-                "continue it, or choose another run directory"
+        with sigterm_interrupts():
+            # Rank 0 alone looks at the run directory (the other ranks may not even see it) and tells the rest.
+            problem = _OK
+            if ranks.main:
+                if not resume and store.has_any():
+                    problem = _EXISTING_RUN
+                else:
+                    run_dir.mkdir(parents=True, exist_ok=True)
+                    lock = _lock_run_dir(run_dir)
+                    problem = _OK if lock is not None else _LOCKED
+            problem = _broadcast_int(problem, ranks, dev)
+            if problem == _EXISTING_RUN:
+                raise ValueError(
+                    f"{run_dir} already holds checkpoints of a training run; pass --resume to "
+                    "continue it, or choose another run directory"
+                )
+            if problem == _LOCKED:
+                raise ValueError(f"{run_dir} is in use by another training process")
+            return _train(
+                model,
+                task,
+                settings,
+                run_dir,
+                store,
+                ranks,
+                dev,
+                resume=resume,
+                quiet=quiet or not ranks.main,
+                description=description,
             )
-        if problem == _LOCKED:
-            raise ValueError(f"{run_dir} is in use by another training process")
-        return _train(
-            model,
-            task,
-            settings,
-            run_dir,
-            store,
-            ranks,
-            dev,
-            resume=resume,
-            quiet=quiet or not ranks.main,
-            description=description,
-        )
+    except TrainingInterrupted:
+        raise
+    except KeyboardInterrupt as exc:
+        raise _interrupted(exc, description, None, settings.steps, store) from None
     finally:
         if lock is not None:
             lock.close()
@@ -654,7 +686,7 @@ def _train(
         [p for _, p in trainable], lr=lr_at(0, settings), betas=settings.betas, weight_decay=settings.weight_decay
     )
     metrics_path = run_dir / "metrics.jsonl"
-    bar = ProgressBar(description, total=settings.steps, quiet=quiet)
+    bar = ProgressBar(description, total=settings.steps, quiet=quiet, unit="steps")
 
     with bar:
         # -- where to start: rank 0 picks, reads and verifies the checkpoint and shares it with the others
@@ -740,6 +772,7 @@ def _train(
         timed_steps, window_started = 0, time.perf_counter()
         loop_started = window_started
         step = start
+        loss_status, val_status = "", ""  # the progress status: the last logged loss and validation loss
         try:
             for step_index in range(start, settings.steps):
                 lr = lr_at(step_index, settings)
@@ -776,7 +809,8 @@ def _train(
                     row.update({(f"task_{k}" if k in _RESERVED_METRICS else k): v for k, v in means.items()})
                     window.reset(mean_loss)
                     timed_steps, window_started = 0, time.perf_counter()
-                    bar.advance(0, status=f"loss {mean_loss:.4g}")
+                    loss_status = f"loss {mean_loss:.4g}"
+                    bar.advance(0, status=loss_status + val_status)
                 if (
                     settings.val_every is not None
                     and ranks.main
@@ -785,6 +819,8 @@ def _train(
                     val = _validation_loss(task, emas[EMA], settings, device)
                     if val is not None:
                         row.update({"step": step, "val_loss": val})
+                        val_status = f", val loss {val:.4g} at step {step}"
+                        bar.advance(0, status=loss_status + val_status)
                 if row and metrics_file is not None:
                     metrics_file.write(json.dumps(row) + "\n")
                     metrics_file.flush()
@@ -793,6 +829,10 @@ def _train(
                         mean_loss, mean_grad, _ = window.reduced(ranks)
                         check_finite(mean_loss, mean_grad, step)
                     save_checkpoint(step)
+        except TrainingInterrupted:
+            raise
+        except KeyboardInterrupt as exc:
+            raise _interrupted(exc, description, step, settings.steps, store) from None
         finally:
             if metrics_file is not None:
                 metrics_file.close()
