@@ -8,17 +8,53 @@ import os
 import platform
 import subprocess
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from safetensors.torch import save_file
 
 from fodmp_cli import __version__
+from fodmp_cli.errors import StageError, UserError
 
 PACKAGES = ("torch", "numpy", "zarr", "gymnasium", "pymunk", "mujoco", "metaworld", "eclipse-zenoh", "safetensors")
+
+
+def check_output_path(path: Path, flag: str, kind: Literal["file", "directory"]) -> None:
+    """Refuse (exit 2, naming ``flag`` and the path), before any work, an output that can never be written: a file
+    path that is a directory or a directory path that is a file, a path under a regular file, or a place where the
+    filesystem refuses new files (no permission, read-only, virtual such as /proc). The check creates and removes
+    one empty file in the nearest existing directory; a disk that fills up later fails at the write itself."""
+    path = Path(path)
+    if kind == "file" and path.is_dir():
+        raise UserError(f"{flag} {path}: is a directory; give the file to write")
+    if kind == "directory" and path.exists() and not path.is_dir():
+        raise UserError(f"{flag} {path}: is a file; give a directory")
+    nearest = path.parent if kind == "file" else path
+    while not nearest.exists() and nearest != nearest.parent:
+        nearest = nearest.parent
+    if not nearest.is_dir():
+        raise UserError(f"{flag} {path}: {nearest} is a file, not a directory")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".fodmp-probe-", dir=nearest)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UserError(f"{flag} {path}: cannot create files in {nearest} ({exc.strerror or exc})") from None
+
+
+@contextmanager
+def writing(path: Path, what: str) -> Iterator[None]:
+    """Turn an OSError while writing ``what`` under ``path`` (a full disk, a read-only mount) into a one-line
+    StageError naming the file; the writes are atomic, so what was written before stays intact."""
+    try:
+        yield
+    except OSError as exc:
+        where = exc.filename if exc.filename else path
+        raise StageError(f"{path}: cannot write {what}: {exc.strerror or exc} ({where})") from None
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

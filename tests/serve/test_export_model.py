@@ -121,7 +121,7 @@ def test_incompatible_format_version_is_refused(
     bad = tmp_path / "future.safetensors"
     rewrite_metadata(exported, bad, format_version=99)
     code, _, err = run_cli(capsys, "inspect", str(bad))
-    assert code == 2 and "policy format version 99 is not supported (expected 1)" in err
+    assert code == 2 and "policy format version 99 is not supported (this fodmp reads 1, 2)" in err
 
 
 def test_not_a_policy_file_is_refused(exported: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -134,10 +134,28 @@ def test_not_a_policy_file_is_refused(exported: Path, tmp_path: Path, capsys: py
     assert code == 2 and "not a readable safetensors file" in err
 
 
-def test_files_written_before_the_digest_still_load(exported: Path, tmp_path: Path) -> None:
-    legacy = tmp_path / "legacy.safetensors"
+def test_a_file_without_digests_is_refused_unless_trusted(
+    exported: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    unsigned = tmp_path / "unsigned.safetensors"
     tensors = load_policy_tensors(exported)
     meta = {k: v for k, v in read_policy_metadata(exported).items() if k != "tensors_sha256"}
+    atomic_save_safetensors(unsigned, tensors, metadata={"fodmp": json.dumps(meta)})
+    for command in (["inspect", str(unsigned)], ["eval", str(unsigned), "--episodes", "1"]):
+        code, _, err = run_cli(capsys, *command)
+        assert code == 2 and "has no tensor digest" in err and "--trust-unverified" in err, (command, err)
+    code, out, err = run_cli(capsys, "inspect", str(unsigned), "--trust-unverified", "--json")
+    assert code == 0 and not json.loads(out)["digest_verified"], err
+    verified = tmp_path / "verified.safetensors"
+    code, _, err = run_cli(capsys, "export", "safetensors", str(unsigned), "-o", str(verified), "--trust-unverified")
+    assert code == 0, err
+    assert Policy.from_file(verified).kind == "student"  # the export carries both digests
+
+
+def test_format_1_files_with_their_tensor_digest_still_load(exported: Path, tmp_path: Path) -> None:
+    legacy = tmp_path / "legacy.safetensors"
+    tensors = load_policy_tensors(exported)
+    meta = {**read_policy_metadata(exported), "format_version": 1}
     atomic_save_safetensors(legacy, tensors, metadata={"fodmp": json.dumps(meta)})
     assert Policy.from_file(legacy).kind == "student"
 

@@ -25,3 +25,10 @@ OverlayFlag = Annotated[
     ),
 ]
 DeviceFlag = Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N")]
+TrustFlag = Annotated[
+    bool,
+    typer.Option(
+        "--trust-unverified",
+        help="accept a model file that carries no digest (one not written by fodmp): you vouch for where it came from",
+    ),
+]

@@ -13,7 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
-from fodmp_cli.commands.options import JsonFlag, QuietFlag
+from fodmp_cli.commands.options import JsonFlag, QuietFlag, TrustFlag
 from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import StageError, UserError
 
@@ -55,7 +55,9 @@ def serve_command(
     tls_cert: TlsCertFlag = None,
     tls_key: TlsKeyFlag = None,
     tls_mutual: TlsMutualFlag = False,
-    seed: Annotated[int, typer.Option("--seed", min=0, help="noise stream for requests that carry no seed")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", min=0, max=2**63 - 1, help="noise stream for requests that carry no seed")
+    ] = 0,
     threads: Annotated[
         int,
         typer.Option("--threads", min=1, help="planning threads, torch's and BLAS's (1 is fastest at batch 1)"),
@@ -64,6 +66,7 @@ def serve_command(
         int, typer.Option("--max-request-bytes", min=64, help="larger requests are refused (too_large)")
     ] = 1 << 20,
     log_every: Annotated[int, typer.Option("--log-every", min=1, help="one stderr line per N requests")] = 1000,
+    trust_unverified: TrustFlag = False,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
@@ -74,7 +77,7 @@ def serve_command(
     # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.artifacts import file_sha256
     from fodmp_cli.runtime.policy import Policy
-    from fodmp_cli.runtime.policy_file import resolve_policy_path
+    from fodmp_cli.runtime.policy_file import read_policy_file, resolve_policy_path
     from fodmp_cli.serve.server import PolicyServer
     from fodmp_cli.serve.zenoh_config import (
         DEFAULT_KEY,
@@ -98,7 +101,8 @@ def serve_command(
     build_config(settings, "server")  # every flag problem surfaces before the model is loaded
     set_threads(threads)
     path = resolve_policy_path(model)
-    policy = Policy.from_file(path, seed=seed)
+    meta, tensors = read_policy_file(path, trust_unverified)
+    policy = Policy(meta, tensors, seed=seed)
     say = (lambda line: None) if quiet else (lambda line: typer.echo(line, err=True))
     server = PolicyServer(
         policy,

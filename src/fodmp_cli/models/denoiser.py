@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from fodmp_cli import registry
-from fodmp_cli.api import Decoder, TimeGrid
+from fodmp_cli.api import Decoder, PluginConfig, TimeGrid
 from fodmp_cli.models.diffusion import Level, Preconditioning, sample_ode
 from fodmp_cli.models.nets import NetShapes, build_network
 
@@ -131,22 +131,36 @@ class TrajectoryDenoiser(nn.Module):
         return self.decoder.fit(c_skip * x + c_out * pos, y0, dy0)
 
 
+def _decoder_parts(model_meta: dict) -> tuple[type[Decoder], PluginConfig, TimeGrid]:
+    decoder_cls = registry.load_decoder(model_meta["decoder"]["name"])
+    config = decoder_cls.Config.model_validate(model_meta["decoder"]["config"])
+    return decoder_cls, config, TimeGrid(dt=float(model_meta["grid"]["dt"]), steps=int(model_meta["grid"]["steps"]))
+
+
+def network_shapes(model_meta: dict) -> NetShapes:
+    """The shapes the parameter network of a ``model`` block is built for (the decoder's bases are not computed)."""
+    decoder_cls, config, grid = _decoder_parts(model_meta)
+    dof = int(model_meta["dof"])
+    return NetShapes(
+        pred_steps=grid.steps,
+        dof=dof,
+        obs_steps=int(model_meta["obs_steps"]),
+        obs_dim=int(model_meta["obs_dim"]),
+        num_params=dof * decoder_cls.params_per_dof(config, grid),
+    )
+
+
+def parameter_network(model_meta: dict, network: dict | None = None) -> nn.Module:
+    """The parameter network E of a ``model`` block, or of another ``network`` section for the same shapes. Under
+    ``torch.device("meta")`` it allocates nothing: what the memory and policy-file checks count."""
+    sizes = dict(model_meta["network"] if network is None else network)
+    return build_network(sizes.pop("kind"), network_shapes(model_meta), **sizes)
+
+
 def build_denoiser(model_meta: dict) -> TrajectoryDenoiser:
     """Rebuild a denoiser from the ``model`` block of policy metadata (also used to create one for training)."""
 
-    decoder_cls = registry.load_decoder(model_meta["decoder"]["name"])
-    grid = TimeGrid(dt=float(model_meta["grid"]["dt"]), steps=int(model_meta["grid"]["steps"]))
-    decoder = decoder_cls(
-        decoder_cls.Config.model_validate(model_meta["decoder"]["config"]), grid, int(model_meta["dof"])
-    )
-    shapes = NetShapes(
-        pred_steps=grid.steps,
-        dof=int(model_meta["dof"]),
-        obs_steps=int(model_meta["obs_steps"]),
-        obs_dim=int(model_meta["obs_dim"]),
-        num_params=decoder.num_params,
-    )
-    network = dict(model_meta["network"])
-    net = build_network(network.pop("kind"), shapes, **network)
+    decoder_cls, config, grid = _decoder_parts(model_meta)
+    decoder = decoder_cls(config, grid, int(model_meta["dof"]))
     precond = Preconditioning(kind=model_meta["precond"]["kind"], sigma_data=float(model_meta["precond"]["sigma_data"]))
-    return TrajectoryDenoiser(net, decoder, precond, shapes)
+    return TrajectoryDenoiser(parameter_network(model_meta), decoder, precond, network_shapes(model_meta))

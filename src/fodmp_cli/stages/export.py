@@ -4,7 +4,7 @@ A training run's ``policy.safetensors`` already holds every tensor and the metad
 export adds what a file travelling without its run directory should carry: where it came from (run,
 source file hash, git revision, the fully resolved recipe and package versions from the run's
 manifest), when it was exported, and the digest of its tensors (``tensors_sha256``), which every load
-checks (:func:`fodmp_cli.runtime.policy_file.load_policy_tensors`), so changed weights are refused, not run.
+checks (:func:`fodmp_cli.runtime.policy_file.read_policy_file`), so changed weights are refused, not run.
 Before writing, the export builds the policy and plans once, so a file that cannot plan is never written.
 """
 
@@ -20,12 +20,12 @@ import numpy as np
 import yaml
 
 from fodmp_cli import __version__
-from fodmp_cli.artifacts import file_sha256
+from fodmp_cli.artifacts import check_output_path, file_sha256, writing
 from fodmp_cli.errors import UserError
 from fodmp_cli.runtime.policy import Policy
 from fodmp_cli.runtime.policy_file import (
-    load_policy_tensors,
-    read_policy_metadata,
+    has_metadata_digest,
+    read_policy_file,
     resolve_policy_path,
     save_policy,
     tensors_sha256,
@@ -41,10 +41,11 @@ def _manifest(run_dir: Path | None) -> dict[str, Any]:
         return {}
 
 
-def smoke_plan(path: Path) -> float:
-    """Load ``path`` as a Policy and plan once from a neutral input; returns the plan's compute ms."""
+def smoke_plan(path: Path, meta: dict[str, Any], tensors: dict[str, Any]) -> float:
+    """Build the policy of ``path`` (read into ``meta`` and ``tensors``) and plan once from a neutral input; returns
+    the plan's compute ms."""
 
-    policy = Policy.from_file(path)
+    policy = Policy(meta, tensors)
     obs = np.zeros((policy.obs_steps, policy.obs_dim))
     state = np.zeros(policy.dof)
     try:
@@ -56,17 +57,19 @@ def smoke_plan(path: Path) -> float:
     return plan.compute_ms
 
 
-def export_safetensors(target: Path, out: Path) -> dict[str, Any]:
-    """Write the self-contained model file for a run directory (or re-export a policy file)."""
+def export_safetensors(target: Path, out: Path, trust_unverified: bool = False) -> dict[str, Any]:
+    """Write the self-contained model file for a run directory (or re-export a policy file); ``trust_unverified``
+    accepts a source without digests (the export then carries them)."""
     source = resolve_policy_path(Path(target)).resolve()
     out = Path(out)
     if out.exists() and out.is_dir():
         raise UserError(f"-o {out}: is a directory; give the file to write, e.g. {out / 'model.safetensors'}")
     if out.resolve() == source:
         raise UserError(f"-o {out}: is the source policy file itself; write the export elsewhere")
-    meta = read_policy_metadata(source)
-    tensors = load_policy_tensors(source)  # refuses a source whose tensors do not match its digest
-    smoke_plan(source)
+    check_output_path(out, "-o", "file")
+    # Refuses a source whose metadata or tensors are invalid or do not match their digests.
+    meta, tensors = read_policy_file(source, trust_unverified)
+    smoke_plan(source, meta, tensors)
     # A run directory (given, or holding the given policy file) contributes its manifest.
     run_dir = source.parent if (source.parent / "manifest.json").is_file() else None
     manifest = _manifest(run_dir)
@@ -88,10 +91,10 @@ def export_safetensors(target: Path, out: Path) -> dict[str, Any]:
         export_info["previous_export"] = previous  # re-exporting a model keeps its provenance chain
     out_meta = {k: v for k, v in meta.items() if k not in ("format_version", "fodmp_version", "tensors_sha256")}
     out_meta["export"] = export_info
-    save_policy(out, tensors, out_meta)
+    with writing(out, "the model file"):
+        save_policy(out, tensors, out_meta)
     # Read the written file back through the same checks every consumer applies.
-    written = read_policy_metadata(out)
-    load_policy_tensors(out)
+    written, _ = read_policy_file(out)
     return {
         "stage": "export",
         "format": "safetensors",
@@ -107,11 +110,10 @@ def export_safetensors(target: Path, out: Path) -> dict[str, Any]:
     }
 
 
-def inspect_model(path: Path) -> dict[str, Any]:
+def inspect_model(path: Path, trust_unverified: bool = False) -> dict[str, Any]:
     """Metadata and a tensor summary of a policy/model file, after the same checks a load applies."""
     path = resolve_policy_path(Path(path))
-    meta = read_policy_metadata(path)
-    tensors = load_policy_tensors(path)
+    meta, tensors = read_policy_file(path, trust_unverified)
     groups: dict[str, int] = {}
     for name in tensors:
         prefix = name.split(".", 1)[0]
@@ -129,6 +131,7 @@ def inspect_model(path: Path) -> dict[str, Any]:
         },
         "tensors_sha256": stored if stored is not None else tensors_sha256(tensors),
         "digest_verified": stored is not None,
+        "metadata_digest_verified": has_metadata_digest(path),
         "metadata": meta,
     }
 
@@ -147,7 +150,8 @@ def inspect_text(report: dict[str, Any]) -> str:
         f"  format {meta.get('format_version')}, fodmp {meta.get('fodmp_version')}, {report['bytes']} bytes, "
         f"{report['tensors']['count']} tensors / {report['tensors']['parameters']} values",
         f"  tensors sha256 {digest[:16]}... "
-        + ("(verified)" if report["digest_verified"] else "(no stored digest: written before fodmp stored one)"),
+        + ("(verified)" if report["digest_verified"] else "(no stored digest: trusted as asked)")
+        + (", metadata verified" if report["metadata_digest_verified"] else ", metadata not covered by a digest"),
         f"  horizon obs {horizon.get('obs')} / pred {horizon.get('pred')} / act {horizon.get('act')}, "
         f"dof {model.get('dof')}, obs dim {model.get('obs_dim')}, control dt {meta.get('control_dt')} s, "
         f"sampler steps {meta.get('sampler', {}).get('steps')}",
