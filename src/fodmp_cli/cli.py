@@ -10,7 +10,7 @@ import signal
 from typing import Annotated, Any
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 from fodmp_cli import __version__, registry
 from fodmp_cli.commands import register_all
@@ -28,7 +28,23 @@ def _interrupt_exit_code(exc: KeyboardInterrupt) -> int:
     return exc.exit_code if isinstance(exc, Interrupted) else 128 + signal.SIGINT
 
 
-class FodmpGroup(TyperGroup):
+class _FlagsWithoutValue:
+    """Help lists a flag (``--json``, ``--resume``, ``--help``) bare, without the ``<bool>`` of a value it takes
+    none of."""
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        params = super().get_params(ctx)  # type: ignore[misc]
+        for param in params:
+            if getattr(param, "is_flag", False) and param.metavar is None:
+                param.metavar = ""
+        return params
+
+
+class FodmpCommand(_FlagsWithoutValue, TyperCommand):
+    """Every fodmp command."""
+
+
+class FodmpGroup(_FlagsWithoutValue, TyperGroup):
     """``fodmp`` and its command groups. An interrupt inside a command is reported here: typer would turn it into
     a bare exit code before :func:`main` could say what stopped where."""
 
@@ -40,7 +56,10 @@ class FodmpGroup(TyperGroup):
 
 
 def _use_fodmp_classes(typer_app: typer.Typer) -> None:
-    """Build every registered group with :class:`FodmpGroup`."""
+    """Build every registered command and group with :class:`FodmpCommand` and :class:`FodmpGroup`."""
+    for command in typer_app.registered_commands:
+        if command.cls in (None, TyperCommand):  # typer's default (newer releases name it, older leave None)
+            command.cls = FodmpCommand
     for group in typer_app.registered_groups:
         group.cls = FodmpGroup
         if group.typer_instance is not None:

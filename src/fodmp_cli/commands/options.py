@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-RecipeArg = Annotated[Path, typer.Argument(help="YAML recipe file", show_default=False)]
+RecipeArg = Annotated[Path, typer.Argument(metavar="RECIPE", help="YAML recipe file", show_default=False)]
 JsonFlag = Annotated[bool, typer.Option("--json", help="print one JSON document on stdout")]
 QuietFlag = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bars or log lines on stderr")]
 ResumeFlag = Annotated[bool, typer.Option("--resume", help="continue from the last complete checkpoint")]
