@@ -118,3 +118,14 @@ def test_training_reports_its_steps_and_loss_in_a_log(
     assert logged and logged[-1].endswith(f"loss {first['loss']:.4g}"), lines
     assert "steps/s" in logged[-1] and "eta " in logged[-1]
     assert lines[-1].startswith("train: 20/20 steps (100%), ")
+
+
+def test_training_shows_a_validation_loss_logged_before_any_loss(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr("fodmp_cli.progress.LINE_INTERVAL_S", 0.0)
+    train(make_model(), ToyTask(), toy_settings(steps=20, log_every=15, val_every=10), tmp_path / "run", device="cpu")
+    lines = capsys.readouterr().err.splitlines()
+    at_ten = [line for line in lines if line.startswith("train: 10/20 steps")]
+    assert at_ten[-1].split(", ")[-1].startswith("val loss ") and at_ten[-1].endswith(" at step 10"), at_ten
+    assert not any(", ," in line for line in lines)

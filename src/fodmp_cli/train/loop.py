@@ -810,7 +810,7 @@ def _train(
                     window.reset(mean_loss)
                     timed_steps, window_started = 0, time.perf_counter()
                     loss_status = f"loss {mean_loss:.4g}"
-                    bar.advance(0, status=loss_status + val_status)
+                    bar.advance(0, status=", ".join(filter(None, (loss_status, val_status))))
                 if (
                     settings.val_every is not None
                     and ranks.main
@@ -819,8 +819,8 @@ def _train(
                     val = _validation_loss(task, emas[EMA], settings, device)
                     if val is not None:
                         row.update({"step": step, "val_loss": val})
-                        val_status = f", val loss {val:.4g} at step {step}"
-                        bar.advance(0, status=loss_status + val_status)
+                        val_status = f"val loss {val:.4g} at step {step}"
+                        bar.advance(0, status=", ".join(filter(None, (loss_status, val_status))))
                 if row and metrics_file is not None:
                     metrics_file.write(json.dumps(row) + "\n")
                     metrics_file.flush()
