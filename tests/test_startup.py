@@ -50,7 +50,9 @@ def test_importing_the_cli_does_not_import_torch() -> None:
     assert done.stdout.strip() == "False"
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["plugins"], ["plugins", "--json"], ["eval", "--help"]])
+@pytest.mark.parametrize(
+    "argv", [["--help"], ["plugins"], ["plugins", "--json"], ["report", "--help"], ["eval", "--help"]]
+)
 def test_light_commands_import_no_torch(tmp_path: Path, argv: list[str]) -> None:
     assert _run(tmp_path, *argv) == {"code": 0, "heavy": []}
 

@@ -10,7 +10,18 @@ from importlib import import_module
 import typer
 
 #: modules under fodmp_cli.commands, in the order their commands appear in ``fodmp --help``
-COMMAND_MODULES: list[str] = ["collect", "dataset", "teacher", "distill", "evaluate", "run", "export", "serve", "robot"]
+COMMAND_MODULES: list[str] = [
+    "collect",
+    "dataset",
+    "teacher",
+    "distill",
+    "evaluate",
+    "run",
+    "report",
+    "export",
+    "serve",
+    "robot",
+]
 
 
 def register_all(app: typer.Typer) -> None:
