@@ -261,6 +261,7 @@ def test_the_cli_refuses_bad_latency_flags_by_name(student: Path, args: list[str
 def test_eval_records_videos_and_the_first_episodes_motion(student: Path, tmp_path: Path) -> None:
     import imageio.v3 as iio
 
+    from fodmp_cli.data.render import gif_frame_timing
     from fodmp_cli.stages.evaluate import evaluate
 
     out = tmp_path / "eval.json"
@@ -268,8 +269,10 @@ def test_eval_records_videos_and_the_first_episodes_motion(student: Path, tmp_pa
     (video,) = report["videos"]
     assert video == str(tmp_path / "videos" / "eval-seed1000000.gif")
     frames = iio.imread(video, index=None)
-    assert frames.shape[0] == report["episode_steps"][0] + 1 and frames.shape[-1] == 3  # the reset, then every step
     trace = report["trace"]
+    # The reset, then every step: every few of them where GIF delays cannot show the control rate (real speed).
+    step, _ = gif_frame_timing(1.0 / trace["dt"])
+    assert frames.shape[0] == len(range(0, report["episode_steps"][0] + 1, step)) and frames.shape[-1] == 3
     assert trace["seed"] == 1_000_000 and len(trace["commanded"]) == report["episode_steps"][0]
     assert trace["seams"][0] == 0 and trace["dt"] > 0
     # Rendering changes nothing about the rollout.

@@ -10,6 +10,7 @@ import typer
 from fodmp_cli.commands.options import JsonFlag, QuietFlag
 from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import UserError
+from fodmp_cli.text import plural
 
 if TYPE_CHECKING:
     # Imported when the command runs, so starting another command never loads this one's dependencies.
@@ -51,7 +52,13 @@ def render_command(
     ] = None,
     size: Annotated[int, typer.Option("--size", min=16, max=4096, help="frame size in pixels")] = 256,
     fps: Annotated[
-        float | None, typer.Option("--fps", min=0.1, help="frames per second (default: env control rate)")
+        float | None,
+        typer.Option(
+            "--fps",
+            min=0.1,
+            help="frames per second to play at (default: the env's control rate, the episode's real speed; a GIF "
+            "keeps every few frames where GIF delays cannot show the rate)",
+        ),
     ] = None,
     quiet: QuietFlag = False,
     as_json: JsonFlag = False,
@@ -75,12 +82,21 @@ def render_command(
             else f"{path} has no episodes to render"
         )
     steps = int(buffer.episode_lengths[episode])
-    with ProgressBar(f"render episode {episode}", total=steps, quiet=quiet) as bar:
+    rendered = 0
+
+    def frame_done() -> None:
+        # A replay may render one frame more than the episode has steps (the reset's): the total follows the count.
+        nonlocal rendered
+        rendered += 1
+        bar.update(completed=rendered, total=max(steps, rendered))
+
+    with ProgressBar(f"render episode {episode}", total=steps, quiet=quiet, unit="frames") as bar:
         try:
-            result = render_episode(buffer, episode, out, size=size, fps=fps, on_frame=bar.advance)
+            result = render_episode(buffer, episode, out, size=size, fps=fps, on_frame=frame_done)
         except ValueError as exc:
             raise UserError(str(exc)) from None
-    emit(result, as_json, text=f"wrote {result['path']} ({result['frames']} frames at {result['fps']:g} fps)")
+    text = f"wrote {result['path']} ({plural(result['frames'], 'frame')} at {result['fps']:g} fps)"
+    emit(result, as_json, text=text)
 
 
 def register(app: typer.Typer) -> None:

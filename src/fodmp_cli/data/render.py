@@ -18,6 +18,8 @@ from fodmp_cli.api import EnvPlugin
 from fodmp_cli.data.replay_buffer import ReplayBuffer
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
+#: GIF frame delays are whole centiseconds, and browsers play a delay under 2 cs as 10 cs (several times too slow)
+GIF_MIN_DELAY_CS = 2
 #: env used for stores without env attributes that have Diffusion Policy's Push-T keys
 _DP_PUSHT_KEYS = {"state", "keypoint"}
 
@@ -65,8 +67,32 @@ def _checked(frames: Iterable[np.ndarray], plugin: EnvPlugin) -> Iterator[np.nda
         yield array
 
 
+def gif_frame_timing(fps: float) -> tuple[int, int]:
+    """``(step, delay_cs)``: a GIF of frames ``1/fps`` s apart plays at their real speed when it keeps every
+    ``step``-th frame, each shown ``delay_cs`` centiseconds: the smallest step whose time is at least
+    :data:`GIF_MIN_DELAY_CS` and within 4% of a whole number of centiseconds (MetaWorld's 80 Hz: every 4th frame,
+    5 cs; Push-T's 10 Hz: every frame, 10 cs)."""
+    frame_cs = 100.0 / fps
+    step = 1
+    while True:
+        span = step * frame_cs
+        if span >= GIF_MIN_DELAY_CS - 1e-9 and abs(round(span) - span) <= 0.04 * span:
+            return step, round(span)
+        step += 1
+
+
+def played_fps(out: Path, fps: float) -> float:
+    """The frame rate a video of frames ``1/fps`` s apart plays at once written to ``out``."""
+    if out.suffix.lower() == ".gif":
+        _, delay_cs = gif_frame_timing(fps)
+        return 100.0 / delay_cs
+    return fps
+
+
 def write_video(frames: Iterable[np.ndarray], out: Path, fps: float) -> int:
-    """Write frames to ``out`` (.gif via pillow, .mp4 via ffmpeg) atomically; returns the frame count."""
+    """Write frames ``1/fps`` s apart to ``out`` (.gif via pillow, .mp4 via ffmpeg) atomically, to play at their real
+    speed (a GIF keeps every few frames where ``fps`` is above what GIF delays can show: :func:`gif_frame_timing`);
+    returns the number of frames written."""
 
     suffix = out.suffix.lower()
     if suffix not in VIDEO_SUFFIXES:
@@ -76,10 +102,11 @@ def write_video(frames: Iterable[np.ndarray], out: Path, fps: float) -> int:
     count = 0
     try:
         if suffix == ".gif":
-            stack = list(frames)
+            step, delay_cs = gif_frame_timing(fps)
+            stack = list(frames)[::step]
             count = len(stack)
             if count:
-                iio.imwrite(partial, np.stack(stack), extension=".gif", plugin="pillow", duration=1000.0 / fps, loop=0)
+                iio.imwrite(partial, np.stack(stack), extension=".gif", plugin="pillow", duration=10 * delay_cs, loop=0)
         else:
             writer = iio2.get_writer(
                 partial,
@@ -115,9 +142,10 @@ def render_episode(
     fps: float | None = None,
     on_frame: Callable[[], None] | None = None,
 ) -> dict[str, object]:
-    """Render episode ``index`` of ``buffer`` to ``out``; ``fps`` defaults to the env's control rate.
+    """Render episode ``index`` of ``buffer`` to ``out``, to play at ``fps`` (default: the env's control rate, so at
+    the episode's real speed; the result's ``fps`` is what the file plays at, see :func:`write_video`).
 
-    ``on_frame`` is called once per frame written (progress reporting).
+    ``on_frame`` is called once per frame rendered (progress reporting).
     """
     if not 0 <= index < buffer.n_episodes:
         raise IndexError(f"episode {index} out of range: {buffer.path} has {buffer.n_episodes} episodes")
@@ -135,7 +163,14 @@ def render_episode(
     if on_frame is not None:
         checked = _tap(checked, on_frame)
     count = write_video(checked, out, fps)
-    return {"path": str(out), "episode": index, "frames": count, "fps": fps, "size": size, "env": type(plugin).__name__}
+    return {
+        "path": str(out),
+        "episode": index,
+        "frames": count,
+        "fps": played_fps(out, fps),
+        "size": size,
+        "env": type(plugin).__name__,
+    }
 
 
 class FrameRecorder:
