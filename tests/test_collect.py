@@ -364,11 +364,16 @@ def test_progress_bar_draws_only_on_a_terminal_and_not_when_quiet() -> None:
         bar.advance(status="success 1/1")
         bar.log("a log line")
     assert "collect toy" in terminal.getvalue() and "a log line" in terminal.getvalue()
-    for stream, quiet in ((FakeTerminal(), True), (io.StringIO(), False)):
-        with ProgressBar("collect toy", total=3, quiet=quiet, stream=stream) as bar:
-            assert not bar.enabled
-            bar.advance()
-        assert stream.getvalue() == ""
+    quiet_terminal = FakeTerminal()
+    with ProgressBar("collect toy", total=3, quiet=True, stream=quiet_terminal) as bar:
+        assert not bar.enabled
+        bar.advance()
+    assert quiet_terminal.getvalue() == ""
+    log = io.StringIO()  # not a terminal: no live bar, plain lines instead (tests/test_progress.py)
+    with ProgressBar("collect toy", total=3, stream=log) as bar:
+        assert not bar.enabled
+        bar.advance()
+    assert log.getvalue().startswith("collect toy: 1/3 (33%)")
     quiet_log = io.StringIO()
     ProgressBar("x", total=1, quiet=True, stream=quiet_log).log("hidden")
     plain_log = io.StringIO()

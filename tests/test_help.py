@@ -1,4 +1,5 @@
-"""Every command's help: flags listed bare (no ``<bool>``), arguments by their upper-case names."""
+"""Every command's help: flags listed bare (no ``<bool>``), arguments by their upper-case names; counts in messages
+pluralized."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import pytest
 import typer
 
 from fodmp_cli.cli import app, main
+from fodmp_cli.text import plural
 
 
 def _command_paths(typer_app: typer.Typer, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
@@ -34,3 +36,11 @@ def test_recipe_commands_name_their_argument(capsys: pytest.CaptureFixture[str])
     assert "RECIPE" in capsys.readouterr().out
     assert main(["validate"]) == 2
     assert "Missing argument 'RECIPE'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("count", "noun", "text"), [(1, "episode", "1 episode"), (2, "episode", "2 episodes"), (0, "call", "0 calls")]
+)
+def test_counts_are_pluralized(count: int, noun: str, text: str) -> None:
+    assert plural(count, noun) == text
+    assert plural(1, "policy", "policies") == "1 policy" and plural(3, "policy", "policies") == "3 policies"

@@ -9,6 +9,7 @@ import typer
 from fodmp_cli.commands.options import JsonFlag, OverlayFlag, QuietFlag, RecipeArg, SetFlag
 from fodmp_cli.commands.output import emit
 from fodmp_cli.errors import UserError
+from fodmp_cli.text import plural
 
 
 def _summary_text(summary: dict[str, Any]) -> str:
@@ -18,7 +19,7 @@ def _summary_text(summary: dict[str, Any]) -> str:
         shown = f" ({rate:.1%})" if rate is not None else ""
         speed = store["episodes_per_minute"]
         lines.append(
-            f"{store['path']}: {store['episodes']} episodes, {store['steps']} steps "
+            f"{store['path']}: {plural(store['episodes'], 'episode')}, {plural(store['steps'], 'step')} "
             f"({store['new_episodes']} new in {store['seconds']:.1f} s"
             + (f", {speed:.1f} episodes/min" if speed is not None and store["new_episodes"] else "")
             + f"); expert success {store['successful_episodes']}/{store['attempts']} attempts{shown}"

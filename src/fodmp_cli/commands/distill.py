@@ -9,6 +9,7 @@ import typer
 
 from fodmp_cli.commands.options import DeviceFlag, JsonFlag, OverlayFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
 from fodmp_cli.commands.output import emit
+from fodmp_cli.text import plural
 
 
 def distill_command(
@@ -39,8 +40,8 @@ def distill_command(
     )
     if summary:
         text = (
-            f"{summary['method']} student ({summary['variant']}) distilled: {summary['steps']} steps, final loss "
-            f"{summary['final_loss']:.4g} -> {summary['policy']}"
+            f"{summary['method']} student ({summary['variant']}) distilled: {plural(summary['steps'], 'step')}, "
+            f"final loss {summary['final_loss']:.4g} -> {summary['policy']}"
         )
         emit(summary, as_json, None if as_json else text)
 

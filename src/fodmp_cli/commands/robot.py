@@ -22,6 +22,7 @@ from fodmp_cli.commands.serve import (
     ZenohFlag,
     require_zenoh,
 )
+from fodmp_cli.text import plural
 
 
 def _text(report: dict[str, Any]) -> str:
@@ -36,7 +37,8 @@ def _text(report: dict[str, Any]) -> str:
             f"robot ({report['mode']}, realtime factor {report['realtime_factor']:g}) on {report['env']} against "
             f"{report['method']} {report['kind']}: success {report['success_rate']:.1%} "
             f"(95% CI {report['success_ci95'][0]:.1%}-{report['success_ci95'][1]:.1%}) "
-            f"over {report['episodes']} episodes, {report['act_steps']} steps of each plan executed",
+            f"over {plural(report['episodes'], 'episode')}, "
+            f"{plural(report['act_steps'], 'step')} of each plan executed",
             f"  request-to-reply p50 {ms(lat['request_to_reply'], 'p50')} p99 {ms(lat['request_to_reply'], 'p99')}, "
             f"server compute p50 {ms(lat['server_compute'], 'p50')}, plan age at use p50 "
             f"{ms(lat['plan_age_at_use'], 'p50')} p99 {ms(lat['plan_age_at_use'], 'p99')}",

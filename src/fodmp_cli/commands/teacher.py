@@ -9,6 +9,7 @@ import typer
 
 from fodmp_cli.commands.options import DeviceFlag, JsonFlag, OverlayFlag, QuietFlag, RecipeArg, ResumeFlag, SetFlag
 from fodmp_cli.commands.output import emit
+from fodmp_cli.text import plural
 
 
 def train_teacher_command(
@@ -38,8 +39,8 @@ def train_teacher_command(
 
 def _text(summary: dict) -> str:
     return (
-        f"{summary['method']} teacher trained: {summary['steps']} steps, final loss {summary['final_loss']:.4g}, "
-        f"{summary['samples_per_second']:.0f} samples/s -> {summary['policy']}"
+        f"{summary['method']} teacher trained: {plural(summary['steps'], 'step')}, "
+        f"final loss {summary['final_loss']:.4g}, {summary['samples_per_second']:.0f} samples/s -> {summary['policy']}"
     )
 
 
