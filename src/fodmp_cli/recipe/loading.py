@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import difflib
 import json
+import stat
 import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -39,20 +40,101 @@ def deep_merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any
     return out
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
-    if not path.exists():
-        raise RecipeError(str(path), ["file not found"])
-    if path.is_dir():
-        raise RecipeError(str(path), ["is a directory, expected a YAML recipe file"])
+#: a recipe file larger than this is refused before it is read (the shipped ones are under 5 kB)
+MAX_RECIPE_BYTES = 1 << 20
+#: deepest nesting of mappings and lists (a recipe's is 4); the YAML composer recurses per level
+MAX_YAML_DEPTH = 64
+#: most values a recipe may hold once every alias is expanded: a few hundred bytes of aliases can stand for billions
+MAX_YAML_VALUES = 100_000
+
+
+class _YamlBoundsError(Exception):
+    """A YAML text past one of the bounds above; the message says which, and where."""
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing nesting deeper than MAX_YAML_DEPTH and an alias inside its own anchor."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._open_anchors: list[str | None] = []
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
+        event = self.peek_event()
+        where = f"line {event.start_mark.line + 1}, column {event.start_mark.column + 1}"
+        if isinstance(event, yaml.AliasEvent):
+            if event.anchor in self._open_anchors:
+                raise _YamlBoundsError(f"{where}: alias *{event.anchor} refers to a node that contains it")
+            return super().compose_node(parent, index)
+        if len(self._open_anchors) >= MAX_YAML_DEPTH:
+            raise _YamlBoundsError(f"{where}: nested deeper than {MAX_YAML_DEPTH} levels")
+        self._open_anchors.append(getattr(event, "anchor", None))
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._open_anchors.pop()
+
+
+def _expanded_values(root: yaml.Node) -> int:
+    """How many values ``root`` holds with every alias expanded (an aliased node counts each time it is used),
+    computed once per distinct node; stops counting past MAX_YAML_VALUES."""
+    sizes: dict[int, int] = {}
+
+    def size(node: yaml.Node) -> int:
+        if id(node) not in sizes:
+            if isinstance(node, yaml.SequenceNode):
+                children = list(node.value)
+            elif isinstance(node, yaml.MappingNode):
+                children = [child for pair in node.value for child in pair]
+            else:
+                children = []
+            sizes[id(node)] = min(1 + sum(size(child) for child in children), MAX_YAML_VALUES + 1)
+        return sizes[id(node)]
+
+    return size(root)
+
+
+def load_yaml_text(text: str, source: str) -> Any:
+    """Parse one YAML document within the bounds above; RecipeError naming ``source`` for anything else."""
+    loader = _BoundedLoader(text)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise RecipeError(str(path), ["is not UTF-8 text"]) from None
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        if _expanded_values(node) > MAX_YAML_VALUES:
+            raise _YamlBoundsError(f"aliases expand it to more than {MAX_YAML_VALUES} values")
+        return loader.construct_document(node)
+    except _YamlBoundsError as exc:
+        raise RecipeError(source, [f"refused: {exc}"]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc)
-        raise RecipeError(str(path), [f"invalid YAML: {where}{problem}"]) from None
+        raise RecipeError(source, [f"invalid YAML: {where}{problem}"]) from None
+    finally:
+        loader.dispose()
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise RecipeError(str(path), ["file not found"]) from None
+    except OSError as exc:
+        raise RecipeError(str(path), [f"cannot read it ({exc.strerror or exc})"]) from None
+    if stat.S_ISDIR(info.st_mode):
+        raise RecipeError(str(path), ["is a directory, expected a YAML recipe file"])
+    if not stat.S_ISREG(info.st_mode):  # a FIFO or a device would block or never end
+        raise RecipeError(str(path), ["is not a regular file (a pipe or a device?), expected a YAML recipe file"])
+    if info.st_size > MAX_RECIPE_BYTES:
+        raise RecipeError(str(path), [f"is {info.st_size} bytes; a recipe file is at most {MAX_RECIPE_BYTES} bytes"])
+    try:
+        text = path.read_bytes()[: MAX_RECIPE_BYTES + 1].decode("utf-8")
+    except UnicodeDecodeError:
+        raise RecipeError(str(path), ["is not UTF-8 text"]) from None
+    except OSError as exc:
+        raise RecipeError(str(path), [f"cannot read it ({exc.strerror or exc})"]) from None
+    data = load_yaml_text(text, str(path))
     if data is None:
         raise RecipeError(str(path), ["is empty; expected a mapping with at least 'name' and 'env'"])
     if not isinstance(data, dict):
@@ -105,8 +187,10 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if not sep or not key or any(not part for part in key.split(".")):
         raise RecipeError("--set", [f"expected KEY.PATH=VALUE, got {text!r}"])
     try:
-        parsed = yaml.safe_load(value) if value.strip() else ""
-    except yaml.YAMLError:
+        parsed = load_yaml_text(value, f"--set {key}") if value.strip() else ""
+    except RecipeError as exc:
+        if not exc.problems[0].startswith("invalid YAML"):
+            raise
         parsed = value  # not valid YAML: take the text literally
     return key.split("."), parsed
 

@@ -14,7 +14,7 @@ import hashlib
 import json
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
@@ -22,9 +22,24 @@ from fodmp_cli.api import PluginConfig
 from fodmp_cli.errors import UserError
 from fodmp_cli.latency import LatencyModel
 
+#: the largest seed a recipe takes: env reset seeds are 32-bit (Push-T, like numpy's legacy seeding, refuses larger)
+MAX_SEED = 2**32 - 1
+#: collect draws up to 5 attempts per episode from 999,983 distinct seeds (``fodmp_cli.data.seeds``)
+MAX_COLLECT_EPISODES = 199_996
+#: processes a stage may start
+MAX_WORKERS = 256
+#: episodes of one evaluation (each gets a seed, a rollout and a report row)
+MAX_EVAL_EPISODES = 1_000_000
+
 
 class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # Every float of a recipe is finite: an inf or NaN learning rate validated, then failed minutes into training.
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+
+
+def _seeds_fit(name: str, first: int, count: int) -> None:
+    if first + count - 1 > MAX_SEED:
+        raise ValueError(f"{name} seeds {first}..{first + count - 1} pass {MAX_SEED} (seeds are 32-bit)")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -43,8 +58,8 @@ class DataSection(Section):
     """The demonstrations: where ``fodmp collect`` writes them and how many."""
 
     path: str = Field("runs/{name}/data.zarr", description="zarr store written by collect, read by training")
-    episodes: int = Field(100, ge=1, description="successful episodes to collect")
-    workers: int = Field(1, ge=1, description="collect processes")
+    episodes: int = Field(100, ge=1, le=MAX_COLLECT_EPISODES, description="successful episodes to collect")
+    workers: int = Field(1, ge=1, le=MAX_WORKERS, description="collect processes")
     keep_failures: bool = Field(False, description="also store episodes where the expert failed")
     val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="episodes held out for validation loss")
 
@@ -92,7 +107,9 @@ class OptimSection(Section):
     """AdamW with linear warm-up and a cosine schedule."""
 
     lr: float = Field(1e-3, gt=0, description="AdamW peak learning rate (cosine schedule after warm-up)")
-    betas: tuple[float, float] = Field((0.95, 0.999), description="AdamW betas")
+    betas: tuple[Annotated[float, Field(ge=0, lt=1)], Annotated[float, Field(ge=0, lt=1)]] = Field(
+        (0.95, 0.999), description="AdamW betas, each in [0, 1)"
+    )
     weight_decay: float = Field(1e-3, ge=0, description="AdamW weight decay")
     warmup_steps: int = Field(200, ge=0, description="linear learning-rate warm-up steps")
     grad_clip: float = Field(1.0, gt=0, description="gradient norm clip")
@@ -120,7 +137,7 @@ class TeacherSection(Section):
     sigma_min: float = Field(0.05, gt=0, description="smallest sampler noise level")
     sigma_max: float = Field(5.0, gt=0, description="largest sampler noise level")
     sampler: Literal["euler", "heun"] = Field("euler", description="ODE solver of the teacher's sampler")
-    sampler_steps: int = Field(10, ge=1, description="sampler levels per plan (network calls: x2 with heun)")
+    sampler_steps: int = Field(10, ge=1, le=10_000, description="sampler levels per plan (network calls: x2 with heun)")
     obs_noise: float = Field(
         0.0,
         ge=0.0,
@@ -140,14 +157,20 @@ class RolloutsSection(Section):
     """The teacher's own closed-loop rollouts, recorded by ``fodmp run`` for ``distill.endpoint_rollouts``."""
 
     run_dir: str = Field("runs/{name}/teacher-rollouts", description="where the recorded rollouts go")
-    episodes: int = Field(60, ge=1, description="teacher episodes to record")
+    episodes: int = Field(60, ge=1, le=MAX_EVAL_EPISODES, description="teacher episodes to record")
     seed: int = Field(
         1_200_000,
         ge=0,
+        le=MAX_SEED,
         description="first rollout episode seed; must lie apart from the eval's (the rollouts' states become training "
         "data, and eval refuses the student on them)",
     )
-    workers: int = Field(1, ge=1, description="processes (no output depends on it)")
+    workers: int = Field(1, ge=1, le=MAX_WORKERS, description="processes (no output depends on it)")
+
+    @model_validator(mode="after")
+    def _seeds(self) -> RolloutsSection:
+        _seeds_fit("distill.endpoint_rollouts", self.seed, self.episodes)
+        return self
 
     def plan_inputs(self) -> str:
         return f"{self.run_dir}/plan-inputs.safetensors"
@@ -254,7 +277,10 @@ class DistillSection(Section):
     )
     checkpoint_every: int = Field(500, ge=1, description="steps between checkpoints (and validation losses)")
     grid_size: int = Field(
-        10, ge=2, description="N of the Karras grid over [sigma_min, sigma_max]; the levels Algorithm 1 links"
+        10,
+        ge=2,
+        le=10_000,
+        description="N of the Karras grid over [sigma_min, sigma_max]; the levels Algorithm 1 links",
     )
     skip: int = Field(1, ge=1, description="k: grid steps the teacher's ODE step spans (ManiCM/LCM's skip interval)")
     sigma_min: float = Field(0.05, gt=0, description="bottom of the grid, where the student is the identity")
@@ -365,9 +391,11 @@ class DistillSection(Section):
 class EvalSection(Section):
     """Closed-loop evaluation on held-out seeds (``fodmp eval``, ``fodmp run``)."""
 
-    episodes: int = Field(50, ge=1, description="episodes per evaluation (held-out seeds from eval.seed on)")
-    seed: int = Field(1_000_000, ge=0, description="first eval episode seed; disjoint from collect seeds")
-    workers: int = Field(1, ge=1, description="processes (no output depends on it)")
+    episodes: int = Field(
+        50, ge=1, le=MAX_EVAL_EPISODES, description="episodes per evaluation (held-out seeds from eval.seed on)"
+    )
+    seed: int = Field(1_000_000, ge=0, le=MAX_SEED, description="first eval episode seed; disjoint from collect seeds")
+    workers: int = Field(1, ge=1, le=MAX_WORKERS, description="processes (no output depends on it)")
     max_steps: int | None = Field(None, ge=1, description="episode length; env default when unset")
     latency: str = Field(
         "0",
@@ -380,6 +408,11 @@ class EvalSection(Section):
         description="how many ticks ahead of its start a plan is requested; auto: enough for a plan of the expected "
         "latency to be ready when the plan in force has run its horizon.act steps (0 in lockstep)",
     )
+
+    @model_validator(mode="after")
+    def _seeds(self) -> EvalSection:
+        _seeds_fit("eval", self.seed, self.episodes)
+        return self
 
     @field_validator("latency")
     @classmethod
@@ -414,7 +447,7 @@ class ServeSection(Section):
 
 class Recipe(Section):
     name: str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9_.-]+$", description="the recipe's name, {name} in paths")
-    seed: int = Field(0, ge=0, description="seeds collection, splits, initialisation and training streams")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="seeds collection, splits, initialisation and training streams")
     env: PluginSection = Field(..., description="the env plugin (name) and its own fields, below")
     decoder: PluginSection = Field(
         PluginSection(name="prodmp"), description="the decoder plugin (name) and its own fields, below"
