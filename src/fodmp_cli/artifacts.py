@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -12,7 +13,7 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 import torch
 from safetensors.torch import save_file
@@ -55,6 +56,18 @@ def writing(path: Path, what: str) -> Iterator[None]:
     except OSError as exc:
         where = exc.filename if exc.filename else path
         raise StageError(f"{path}: cannot write {what}: {exc.strerror or exc} ({where})") from None
+
+
+def try_lock(lock_file: Path) -> IO[str] | None:
+    """An exclusive lock on ``lock_file`` (created if missing), held while the returned handle is open; None when
+    another process holds it. The kernel drops the lock when its holder dies, SIGKILL included."""
+    fh = open(lock_file, "a")  # noqa: SIM115 - held open for as long as the lock
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        return None
+    return fh
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

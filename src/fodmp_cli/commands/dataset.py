@@ -34,13 +34,34 @@ def _open(path: Path) -> ReplayBuffer:
 
 
 @dataset_app.command("info")
-def info_command(path: PathArg, as_json: JsonFlag = False) -> None:
+def info_command(
+    path: PathArg,
+    check: Annotated[
+        bool, typer.Option("--check", help="also decode every chunk of every array: the store's integrity")
+    ] = False,
+    as_json: JsonFlag = False,
+) -> None:
     """Episodes, steps, success, per-key shape/dtype/range and the env that recorded the dataset."""
     # Imported when the command runs, so starting another command never loads this one's dependencies.
+    from fodmp_cli.data.replay_buffer import ReplayBufferError
     from fodmp_cli.data.summary import describe, describe_text
 
-    info = describe(_open(path))
-    emit(info, as_json, text=describe_text(info))
+    buffer = _open(path)
+    try:
+        integrity = buffer.verify() if check else None
+        info = describe(buffer)
+    except ReplayBufferError as exc:
+        raise UserError(str(exc)) from None
+    text = describe_text(info)
+    if integrity is not None:
+        info["integrity"] = integrity
+        caveat = (
+            ""
+            if integrity["missing_chunks_detectable"]
+            else " (written before fodmp wrote every chunk: a deleted chunk of data would read as zeros)"
+        )
+        text += f"\nintegrity: {integrity['chunks_decoded']} chunks of {integrity['arrays']} arrays decode{caveat}"
+    emit(info, as_json, text=text)
 
 
 @dataset_app.command("render")
@@ -65,6 +86,7 @@ def render_command(
 ) -> None:
     """Replay one recorded episode through its env plugin into a GIF or MP4."""
     # Imported when the command runs, so starting another command never loads this one's dependencies.
+    from fodmp_cli.artifacts import check_output_path, writing
     from fodmp_cli.data.render import VIDEO_SUFFIXES, render_episode
     from fodmp_cli.progress import ProgressBar
 
@@ -74,6 +96,7 @@ def render_command(
         raise UserError(f"--out {out}: unknown video type {out.suffix or '(none)'!r}; use .gif or .mp4")
     if out.suffix.lower() == ".mp4" and size % 2:
         raise UserError(f"--size {size}: mp4 needs an even frame size")
+    check_output_path(out, "--out", "file")
     buffer = _open(path)
     if not 0 <= episode < buffer.n_episodes:
         raise UserError(
@@ -90,7 +113,10 @@ def render_command(
         rendered += 1
         bar.update(completed=rendered, total=max(steps, rendered))
 
-    with ProgressBar(f"render episode {episode}", total=steps, quiet=quiet, unit="frames") as bar:
+    with (
+        ProgressBar(f"render episode {episode}", total=steps, quiet=quiet, unit="frames") as bar,
+        writing(out, "the video"),
+    ):
         try:
             result = render_episode(buffer, episode, out, size=size, fps=fps, on_frame=frame_done)
         except ValueError as exc:

@@ -24,6 +24,8 @@ A store in Diffusion Policy's original Push-T layout (``data/{state,keypoint,act
 from __future__ import annotations
 
 import copy
+import itertools
+import math
 import os
 import shutil
 import uuid
@@ -48,6 +50,10 @@ EPISODE_META: dict[str, str] = {
 }
 #: attribute holding ``[attempt, seed]`` pairs of attempts that were tried and dropped (expert failed)
 DROPPED_ATTR = "dropped_attempts"
+#: attribute of stores that write every chunk, also one holding only the fill value (zarr skips those by default):
+#: in them a missing chunk is corruption, never zeros
+EVERY_CHUNK_ATTR = "every_chunk_written"
+_EVERY_CHUNK = {"array.write_empty_chunks": True}
 
 # Diffusion Policy's own replay buffer default: Blosc lz4, level 5, no shuffle. Any zarr 2 with numcodecs
 # decodes it.
@@ -94,8 +100,58 @@ def _open_group(path: Path, mode: str) -> zarr.Group:
         raise ReplayBufferError(f"{path}: is a file, expected a zarr directory store")
     try:
         return zarr.open_group(store=str(path), mode=mode)
-    except (FileNotFoundError, ValueError, KeyError, TypeError) as exc:
-        raise ReplayBufferError(f"{path}: not a zarr group ({exc})") from None
+    except (FileNotFoundError, ValueError, KeyError, TypeError) as exc:  # invalid .zattrs / .zgroup JSON included
+        raise ReplayBufferError(f"{path}: not a zarr group, or its .zattrs / .zgroup is unreadable ({exc})") from None
+
+
+def _arrays(group: zarr.Group, where: str, path: Path) -> dict[str, zarr.Array]:
+    """Every array of ``group`` (``data`` or ``meta``) by name; ReplayBufferError naming one whose metadata
+    (``.zarray``) is unreadable."""
+    try:
+        return dict(sorted(group.arrays()))
+    except Exception:  # zarr raises JSON, type and value errors of its own for a member it cannot read: find which
+        pass
+    arrays = {}
+    for member in sorted(p.name for p in (path / where).iterdir() if p.is_dir()):
+        try:
+            found = group[member]
+        except Exception as exc:  # as above
+            raise ReplayBufferError(f"{path}: {where}/{member}: unreadable array metadata ({exc})") from None
+        if isinstance(found, zarr.Array):
+            arrays[member] = found
+    return arrays
+
+
+def _chunk_grid(array: zarr.Array, rows: int) -> list[int]:
+    """Chunks along each dimension that hold the first ``rows`` rows of ``array``."""
+    rest = (math.ceil(n / c) for n, c in zip(array.shape[1:], array.chunks[1:], strict=True))
+    return [math.ceil(min(rows, array.shape[0]) / array.chunks[0]), *rest]
+
+
+def _chunks_present(path: Path, name: str, array: zarr.Array, rows: int) -> None:
+    """ReplayBufferError naming ``name`` when a chunk holding any of its first ``rows`` rows is missing from disk
+    (zarr would read it as the fill value: zeros where data was)."""
+    if array.ndim == 0:
+        return
+    for coords in itertools.product(*(range(n) for n in _chunk_grid(array, rows))):
+        key = array.metadata.encode_chunk_key(coords)
+        if not (path / array.path / key).is_file():
+            first = coords[0] * array.chunks[0]
+            last = min(first + array.chunks[0], array.shape[0]) - 1
+            raise ReplayBufferError(
+                f"{path}: {name}: chunk {key} (rows {first}..{last}) is missing; the store is damaged"
+            )
+
+
+def _read(path: Path, name: str, array: zarr.Array, rows: slice) -> np.ndarray:
+    """``array[rows]``; ReplayBufferError naming the array for a chunk that does not decode."""
+    try:
+        return np.asarray(array[rows])
+    except Exception as exc:  # numcodecs and zarr raise RuntimeError, ValueError, TypeError ... for damaged chunks
+        raise ReplayBufferError(
+            f"{path}: {name}: rows {rows.start}..{rows.stop - 1} do not decode ({type(exc).__name__}: {exc}); the "
+            "store is damaged"
+        ) from None
 
 
 def _grow(array: zarr.Array, start: int, values: np.ndarray) -> None:
@@ -134,12 +190,27 @@ class ReplayBuffer:
         self._data, self._meta = _check_layout(root, path)
         # episode_ends before the data shapes: data only grows, so rows read afterwards cover every end
         # read here, even while a collect process is appending
-        all_ends = np.asarray(self._meta[EPISODE_ENDS][:], dtype=np.int64)
+        ends = _arrays(self._meta, "meta", path).get(EPISODE_ENDS)
+        if ends is None or ends.ndim != 1 or ends.dtype.kind not in "iu":
+            raise ReplayBufferError(f"{path}: meta/{EPISODE_ENDS} must be a 1-D integer array")
+        # Every entry but a torn last one is a committed end, never 0: a chunk holding one must be there.
+        _chunks_present(path, f"meta/{EPISODE_ENDS}", ends, ends.shape[0] - 1)
+        all_ends = _read(path, f"meta/{EPISODE_ENDS}", ends, slice(0, ends.shape[0])).astype(np.int64)
         # array handles are opened once (each lookup reads metadata from disk); the view is a snapshot
-        self._arrays: dict[str, zarr.Array] = dict(sorted(self._data.arrays()))
-        self._meta_arrays: dict[str, zarr.Array] = dict(sorted(self._meta.arrays()))
+        self._arrays = _arrays(self._data, "data", path)
+        self._meta_arrays = _arrays(self._meta, "meta", path)
+        for key, array in self._arrays.items():
+            if array.dtype.kind not in "biuf" or array.ndim < 1:
+                raise ReplayBufferError(
+                    f"{path}: data/{key}: dtype {array.dtype} of rank {array.ndim} is not numeric data"
+                )
         self._n = committed_episodes(all_ends, _data_rows(self._arrays))
         self._ends = all_ends[: self._n]
+        if root.attrs.get(EVERY_CHUNK_ATTR):
+            for key, array in self._arrays.items():
+                _chunks_present(path, f"data/{key}", array, self.n_steps)
+            for name, array in self._meta_arrays.items():
+                _chunks_present(path, f"meta/{name}", array, self._n)
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> ReplayBuffer:
@@ -200,14 +271,14 @@ class ReplayBuffer:
     def episode(self, index: int) -> dict[str, np.ndarray]:
         """Every data key's rows of episode ``index`` (negative counts from the end)."""
         rows = self.episode_slice(index)
-        return {key: np.asarray(array[rows]) for key, array in self._arrays.items()}
+        return {key: _read(self.path, f"data/{key}", array, rows) for key, array in self._arrays.items()}
 
     def rows(self, key: str, start: int, stop: int) -> np.ndarray:
         """Rows ``start:stop`` of ``data/<key>``, clipped to the committed steps."""
         if key not in self._arrays:
             raise KeyError(f"{self.path} has no data/{key}; keys: {', '.join(self.keys)}")
         stop = min(stop, self.n_steps)
-        return np.asarray(self._arrays[key][start:stop])
+        return _read(self.path, f"data/{key}", self._arrays[key], slice(start, stop))
 
     def array(self, key: str) -> np.ndarray:
         """All committed rows of ``data/<key>``."""
@@ -219,7 +290,7 @@ class ReplayBuffer:
             return None
         if name == EPISODE_ENDS:
             return self.episode_ends
-        values = np.asarray(self._meta_arrays[name][: self._n])
+        values = _read(self.path, f"meta/{name}", self._meta_arrays[name], slice(0, self._n))
         if len(values) < self._n:
             raise ReplayBufferError(f"{self.path}: meta/{name} has {len(values)} entries for {self._n} episodes")
         return values
@@ -235,6 +306,24 @@ class ReplayBuffer:
     def dropped_attempts(self) -> list[tuple[int, int]]:
         """``(attempt, seed)`` of attempts that ran and were not stored (fodmp stores only)."""
         return [(int(a), int(s)) for a, s in self._root.attrs.get(DROPPED_ATTR, [])]
+
+    def verify(self) -> dict[str, Any]:
+        """Decode every chunk of every array over the committed episodes (ReplayBufferError naming the first that
+        does not); what was checked. A missing chunk is found at open in stores that write every chunk; in older
+        ones (``every_chunk_written`` absent) a missing chunk of data reads as zeros, which no check can tell."""
+        chunks = 0
+        for group, arrays, rows in (("data", self._arrays, self.n_steps), ("meta", self._meta_arrays, self._n)):
+            for name, array in arrays.items():
+                extent = min(rows, array.shape[0])
+                step = array.chunks[0]
+                for start in range(0, extent, step):
+                    _read(self.path, f"{group}/{name}", array, slice(start, min(start + step, extent)))
+                chunks += math.prod(_chunk_grid(array, extent))
+        return {
+            "arrays": len(self._arrays) + len(self._meta_arrays),
+            "chunks_decoded": chunks,
+            "missing_chunks_detectable": bool(self._root.attrs.get(EVERY_CHUNK_ATTR)),
+        }
 
 
 @dataclass(frozen=True)
@@ -277,17 +366,19 @@ class ReplayBufferWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         staging = path.with_name(f".{path.name}.creating-{uuid.uuid4().hex[:12]}")
         try:
-            root = zarr.open_group(store=str(staging), mode="w-", zarr_format=2)
-            root.attrs.put({**dict(attrs), "format": STORE_FORMAT, DROPPED_ATTR: []})
-            root.require_group("data")
-            meta = root.require_group("meta")
-            for name, dtype in {EPISODE_ENDS: "int64", **EPISODE_META}.items():
-                meta.create_array(name, shape=(0,), chunks=(_META_CHUNK,), dtype=dtype, compressors=_COMPRESSOR)
+            with zarr.config.set(_EVERY_CHUNK):
+                root = zarr.open_group(store=str(staging), mode="w-", zarr_format=2)
+                root.attrs.put({**dict(attrs), "format": STORE_FORMAT, DROPPED_ATTR: [], EVERY_CHUNK_ATTR: True})
+                root.require_group("data")
+                meta = root.require_group("meta")
+                for name, dtype in {EPISODE_ENDS: "int64", **EPISODE_META}.items():
+                    meta.create_array(name, shape=(0,), chunks=(_META_CHUNK,), dtype=dtype, compressors=_COMPRESSOR)
             os.rename(staging, path)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
-        return cls(zarr.open_group(store=str(path), mode="r+"), path, Repair(False, 0, 0))
+        with zarr.config.set(_EVERY_CHUNK):  # the handles take the setting when they are opened
+            return cls(zarr.open_group(store=str(path), mode="r+"), path, Repair(False, 0, 0))
 
     @classmethod
     def open_append(cls, path: str | os.PathLike[str]) -> ReplayBufferWriter:
@@ -323,7 +414,8 @@ class ReplayBufferWriter:
         torn = ends_array.shape[0] > n
         if torn:
             ends_array.resize((n,))
-        return cls(root, path, Repair(torn, discarded, temp_files))
+        with zarr.config.set(_EVERY_CHUNK):  # the handles take the setting when they are opened
+            return cls(zarr.open_group(store=str(path), mode="r+"), path, Repair(torn, discarded, temp_files))
 
     # ------------------------------------------------------------------ state
     @property
@@ -406,7 +498,12 @@ class ReplayBufferWriter:
             if key not in self._arrays:
                 chunks = (_chunk_rows(values.shape[1:], values.dtype), *values.shape[1:])
                 self._arrays[key] = self._data.create_array(
-                    key, shape=(0, *values.shape[1:]), chunks=chunks, dtype=values.dtype, compressors=_COMPRESSOR
+                    key,
+                    shape=(0, *values.shape[1:]),
+                    chunks=chunks,
+                    dtype=values.dtype,
+                    compressors=_COMPRESSOR,
+                    config={"write_empty_chunks": True},
                 )
             target = self._arrays[key]
             if target.shape[0] != start:  # leftovers of an uncommitted first append

@@ -19,7 +19,7 @@ ACTIVATIONS_PER_WIDTH_AND_BLOCK = 16
 FLOAT32 = 4
 
 
-def _networks(model_meta: dict[str, Any], kind: str) -> dict[str, dict[str, Any]]:
+def policy_networks(model_meta: dict[str, Any], kind: str) -> dict[str, dict[str, Any]]:
     """The network sections of a policy model: its own, and a student's carried teacher."""
     networks = {"net": model_meta["network"]}
     student = model_meta.get("student") or {}
@@ -34,7 +34,7 @@ def policy_tensor_shapes(model_meta: dict[str, Any], kind: str) -> dict[str, tup
     follows from the decoder's rank, not from the metadata alone: a student's noise basis)."""
     shapes: dict[str, tuple[int, ...] | None] = {}
     with torch.device("meta"):
-        for prefix, network in _networks(model_meta, kind).items():
+        for prefix, network in policy_networks(model_meta, kind).items():
             for name, tensor in parameter_network(model_meta, network).state_dict().items():
                 shapes[f"model.{prefix}.{name}"] = tuple(tensor.shape)
     if kind == "student" and (model_meta.get("student") or {}).get("top_noise_projection"):
@@ -43,8 +43,16 @@ def policy_tensor_shapes(model_meta: dict[str, Any], kind: str) -> dict[str, tup
 
 
 def network_parameters(model_meta: dict[str, Any], network: dict[str, Any] | None = None) -> int:
-    with torch.device("meta"):
-        return sum(p.numel() for p in parameter_network(model_meta, network).parameters())
+    """Parameters of the model block's network (or of ``network``), from two builds of depth 1 and 2: every block of
+    either kind is the same, and building a hundred thousand of them (even on the meta device) takes minutes."""
+    sizes = dict(model_meta["network"] if network is None else network)
+
+    def count(depth: int) -> int:
+        with torch.device("meta"):
+            return sum(p.numel() for p in parameter_network(model_meta, {**sizes, "depth": depth}).parameters())
+
+    one, two = count(1), count(2)
+    return one + (int(sizes["depth"]) - 1) * (two - one)
 
 
 def training_bytes(model_meta: dict[str, Any], batch_size: int, frozen: list[dict[str, Any]] | None = None) -> int:

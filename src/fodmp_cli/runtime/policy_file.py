@@ -21,7 +21,7 @@ from safetensors.torch import load_file
 from fodmp_cli import __version__, registry
 from fodmp_cli.artifacts import atomic_save_safetensors
 from fodmp_cli.errors import UserError
-from fodmp_cli.models.sizing import policy_tensor_shapes
+from fodmp_cli.models.sizing import network_parameters, policy_networks, policy_tensor_shapes
 from fodmp_cli.recipe import format_validation_error
 from fodmp_cli.runtime.policy_metadata import SAMPLERS, PolicyMetadata
 
@@ -164,11 +164,22 @@ def check_policy_tensors(path: Path, meta: Mapping[str, Any], tensors: Mapping[s
                 )
         if bool((tensors[f"normalizer.{key}.scale"] <= 0).any()):
             raise UserError(f"{path}: tensor normalizer.{key}.scale must be positive")
+    found = {name: tuple(t.shape) for name, t in tensors.items() if name.startswith("model.")}
+    described = (
+        f"model.dof {model['dof']}, obs_dim {model['obs_dim']}, obs_steps {model['obs_steps']}, grid.steps "
+        f"{model['grid']['steps']}, network {model['network']}"
+    )
     try:
+        # Counted first (cheaply, whatever the depth): the exact build below is then bounded by the file's size.
+        held = sum(t.numel() for name, t in tensors.items() if name.startswith(("model.net.", "model.teacher_net.")))
+        needed = sum(network_parameters(model, network) for network in policy_networks(model, meta["kind"]).values())
+        if held != needed:
+            raise UserError(
+                f"{path}: the file holds {held} network parameters, the metadata ({described}) needs {needed}"
+            )
         expected = policy_tensor_shapes(model, meta["kind"])
     except (registry.PluginError, ValidationError, ValueError, KeyError) as exc:
         raise UserError(f"{path}: metadata model.decoder / model.network cannot be built: {exc}") from None
-    found = {name: tuple(t.shape) for name, t in tensors.items() if name.startswith("model.")}
     normalizer = {f"normalizer.{key}.{part}" for key in columns for part in ("offset", "scale")}
     missing = sorted(set(expected) - set(found))
     unexpected = sorted(set(tensors) - set(expected) - normalizer)
@@ -176,10 +187,6 @@ def check_policy_tensors(path: Path, meta: Mapping[str, Any], tensors: Mapping[s
         raise UserError(
             f"{path}: the tensors do not match the metadata's model: missing {missing[:4]}, unexpected {unexpected[:4]}"
         )
-    described = (
-        f"model.dof {model['dof']}, obs_dim {model['obs_dim']}, obs_steps {model['obs_steps']}, grid.steps "
-        f"{model['grid']['steps']}, network {model['network']}"
-    )
     for name, shape in expected.items():
         if shape is not None and found[name] != shape:
             raise UserError(

@@ -9,6 +9,7 @@ command line override its values, and with a file the file's own scouting settin
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -175,6 +176,15 @@ def build_config(settings: ZenohSettings, role: Role) -> zenoh.Config:
     return config
 
 
+#: where zenoh's errors say which of its Rust sources raised them: " at /root/.cargo/.../unicast.rs:338."
+_RUST_SOURCE = re.compile(r"\s*at [^\s\]]+\.rs:\d+\.?")
+
+
+def zenoh_reason(error: Exception) -> str:
+    """zenoh's error message without the source locations it appends to every cause."""
+    return _RUST_SOURCE.sub("", str(error)).strip()
+
+
 def open_session(settings: ZenohSettings, role: Role) -> zenoh.Session:
     """``zenoh.open`` with a message naming the endpoints when it fails (port taken, bad certificate ...)."""
 
@@ -183,4 +193,7 @@ def open_session(settings: ZenohSettings, role: Role) -> zenoh.Session:
         return zenoh.open(config)
     except Exception as exc:  # zenoh.ZError: the message is all the information it gives
         where = ", ".join(settings.listen or settings.connect) or "the configured endpoints"
-        raise StageError(f"cannot open a zenoh session ({settings.mode or 'peer'}, {where}): {exc}") from None
+        reason = zenoh_reason(exc)
+        if "Address already in use" in reason:
+            reason = "the address is already in use: another process listens there (stop it, or choose another port)"
+        raise StageError(f"cannot open a zenoh session ({settings.mode or 'peer'}, {where}): {reason}") from None

@@ -14,12 +14,13 @@ JSON config); this module decides, stores and reports.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import platform
 import re
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
@@ -28,6 +29,7 @@ from typing import Any
 
 from fodmp_cli import __version__, registry
 from fodmp_cli.api import EnvSpec, PluginConfig
+from fodmp_cli.artifacts import check_output_path, try_lock, writing
 from fodmp_cli.data.collect_pool import EpisodeFailed, InProcessPool, ProcessPool, make_pool
 from fodmp_cli.data.replay_buffer import ReplayBuffer, ReplayBufferError, ReplayBufferWriter
 from fodmp_cli.data.rollout import EpisodeResult
@@ -208,6 +210,21 @@ def _check_existing(member: _Member, wanted: Mapping[str, Any], resume: bool) ->
         )
 
 
+@contextlib.contextmanager
+def _store_lock(path: Path) -> Iterator[None]:
+    """The one writer of a store, fresh or resumed: a lock file beside it (outside the store, whose files are
+    hashed), taken before the store is looked at and held until the collection ends."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = try_lock(path.with_name(f".{path.name}.lock"))
+    if lock is None:
+        raise StageError(
+            f"{path}: another fodmp collect is writing this store; wait for it to finish (then --resume), or choose "
+            "another --out"
+        )
+    with lock:
+        yield
+
+
 def _describe_failure(env_name: str, fields: Mapping[str, Any]) -> str:
     if fields.get("attempt") is None:
         return f"env plugin {env_name!r} failed to start: {fields.get('error')} (at {fields.get('where')})"
@@ -354,15 +371,22 @@ def collect(recipe: Recipe, *, out: str | None = None, resume: bool = False, qui
     Returns a JSON-able summary.
     """
     members = _members(recipe, out)
+    flag = "--out" if out is not None else "data.path"
     wanted_attrs = {m.path: store_attrs(recipe, recipe.env.name, m.label, m.config, m.spec) for m in members}
-    for member in members:  # refuse before collecting anything
-        _check_existing(member, wanted_attrs[member.path], resume)
-    started = time.monotonic()
-    pools = _Pools(recipe.env.name, min(recipe.data.workers, MAX_ATTEMPTS_PER_EPISODE * recipe.data.episodes))
-    try:
-        stores = [_collect_member(recipe, m, wanted_attrs[m.path], pools, quiet) for m in members]
-    finally:
-        pools.close()
+    with contextlib.ExitStack() as locks:
+        for member in members:  # refuse before collecting anything
+            check_output_path(member.path, flag, "directory")
+            locks.enter_context(_store_lock(member.path))
+            _check_existing(member, wanted_attrs[member.path], resume)
+        started = time.monotonic()
+        pools = _Pools(recipe.env.name, min(recipe.data.workers, MAX_ATTEMPTS_PER_EPISODE * recipe.data.episodes))
+        try:
+            stores = []
+            for member in members:
+                with writing(member.path, "the dataset"):
+                    stores.append(_collect_member(recipe, member, wanted_attrs[member.path], pools, quiet))
+        finally:
+            pools.close()
     seconds = time.monotonic() - started
     new = sum(s["new_episodes"] for s in stores)
     attempts = sum(s["attempts"] for s in stores)

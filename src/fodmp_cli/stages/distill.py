@@ -24,6 +24,7 @@ starts out as the teacher's one-step denoiser.
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -32,11 +33,13 @@ from typing import Any
 
 import torch
 
-from fodmp_cli.artifacts import atomic_write_json, file_sha256, manifest
+from fodmp_cli.artifacts import atomic_write_json, check_output_path, file_sha256, manifest, writing
 from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.data.plan_inputs import load_plan_inputs
 from fodmp_cli.errors import UserError
+from fodmp_cli.memory import require_memory
 from fodmp_cli.models.denoiser import build_denoiser
+from fodmp_cli.models.sizing import training_bytes
 from fodmp_cli.models.student import ConsistencyStudent, build_student
 from fodmp_cli.recipe import Recipe
 from fodmp_cli.runtime.policy_file import load_policy_tensors, read_policy_metadata, resolve_policy_path, save_policy
@@ -159,6 +162,8 @@ def distill(
                 "`fodmp run RECIPE` resumes or re-trains it as a stage before distill, and removing the stamp takes "
                 "the directory as it is"
             )
+    run_dir = out or recipe.path(cfg.run_dir)
+    check_output_path(run_dir, "--out" if out is not None else "distill.run_dir", "directory")
     started = time.time()
     teacher_path = resolve_policy_path(teacher_dir or recipe.path(recipe.teacher.run_dir))
     teacher_meta = read_policy_metadata(teacher_path)
@@ -168,7 +173,8 @@ def distill(
     teacher = build_denoiser(teacher_meta["model"])
     teacher.load_state_dict({k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")})
     normalizer = Normalizer.from_state_tensors(tensors, ["obs", "traj"])
-    store = data_path or recipe.path(recipe.data.path)
+    store = data_path or (teachers_dataset(teacher_path) if teacher_dir is not None else None)
+    store = store or recipe.path(recipe.data.path)
     # The student lives in the teacher's normalized space: reuse its statistics, never refit them.
     data = load_training_data(recipe, store, normalizer=normalizer)
     if data.train.obs.shape[-1] != teacher_meta["model"]["obs_dim"]:
@@ -177,6 +183,12 @@ def distill(
             f"{teacher_meta['model']['obs_dim']}"
         )
     model_meta = student_model_meta(teacher_meta["model"], cfg, float(teacher_meta["model"]["precond"]["sigma_data"]))
+    network = model_meta["network"]
+    require_memory(
+        training_bytes(model_meta, cfg.batch_size, frozen=[teacher_meta["model"]["network"]]),
+        f"distilling a student of {'distill.network' if cfg.network else 'the teacher network'} ({network['kind']}, "
+        f"width {network['width']}, depth {network['depth']}) at distill.batch_size {cfg.batch_size}",
+    )
     # The student starts from the teacher's weights, also where its own network differs only in what the weights do
     # not depend on (dropout: a teacher trained with it may be distilled into a student without); a network of
     # another shape starts from distill.init_from's weights, or from a seeded fresh initialisation.
@@ -207,11 +219,11 @@ def distill(
         _endpoint_pool(recipe, teacher_meta, normalizer) if cfg.endpoint_observations_file else (None, None)
     )
     task = ConsistencyDistillationTask(data.train, data.val, teacher, cfg, teacher_meta["sampler"], pool)
-    run_dir = out or recipe.path(cfg.run_dir)
     try:
-        result = train(
-            student, task, settings, run_dir, resume=resume, device=device, quiet=quiet, description="distill"
-        )
+        with writing(run_dir, "the student run"):
+            result = train(
+                student, task, settings, run_dir, resume=resume, device=device, quiet=quiet, description="distill"
+            )
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if int(os.environ.get("RANK", "0")) != 0:
@@ -258,7 +270,8 @@ def distill(
     )
     out_tensors = {f"model.{k}": v for k, v in result.ema.state_dict().items()}
     out_tensors.update(normalizer.state_tensors())
-    save_policy(run_dir / "policy.safetensors", out_tensors, meta)
+    with writing(run_dir, "the student's policy file"):
+        save_policy(run_dir / "policy.safetensors", out_tensors, meta)
     summary = {
         "stage": "distill",
         "method": meta["method"],
@@ -266,6 +279,7 @@ def distill(
         "run_dir": str(run_dir),
         "policy": str(run_dir / "policy.safetensors"),
         "teacher": str(teacher_path),
+        "dataset": str(store),
         "initialisation": initialisation,
         "steps": result.steps,
         "final_loss": result.final_loss,
@@ -274,8 +288,26 @@ def distill(
         "resumed_from": result.resumed_from,
         "seconds": time.time() - started,
     }
-    atomic_write_json(
-        run_dir / "manifest.json",
-        manifest(recipe.resolved(), stage="distill", summary=summary, distill=distill_settings),
-    )
+    with writing(run_dir, "the student's manifest"):
+        atomic_write_json(
+            run_dir / "manifest.json",
+            manifest(recipe.resolved(), stage="distill", summary=summary, distill=distill_settings, dataset=str(store)),
+        )
     return summary
+
+
+def teachers_dataset(teacher_path: Path) -> Path | None:
+    """The dataset a teacher run's manifest says it was trained on (None for a file without its run directory, or a
+    run that does not say); UserError when it names a dataset that is gone."""
+    manifest_file = teacher_path.parent / "manifest.json"
+    try:
+        recorded = json.loads(manifest_file.read_text()).get("dataset")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+    if not isinstance(recorded, str):
+        return None
+    if not Path(recorded).exists():
+        raise UserError(
+            f"{manifest_file}: the teacher was trained on {recorded}, which is not there any more; pass --data"
+        )
+    return Path(recorded)

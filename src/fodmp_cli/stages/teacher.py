@@ -14,9 +14,11 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from fodmp_cli.artifacts import atomic_write_json, manifest
+from fodmp_cli.artifacts import atomic_write_json, check_output_path, manifest, writing
 from fodmp_cli.errors import UserError
+from fodmp_cli.memory import require_memory
 from fodmp_cli.models.denoiser import build_denoiser
+from fodmp_cli.models.sizing import training_bytes
 from fodmp_cli.recipe import Recipe
 from fodmp_cli.runtime.policy_file import save_policy
 from fodmp_cli.stages.metadata import policy_meta, teacher_model_meta
@@ -44,18 +46,26 @@ def train_teacher(
     cfg = recipe.teacher
     store = data_path or recipe.path(recipe.data.path)
     run_dir = out or recipe.path(cfg.run_dir)
+    check_output_path(run_dir, "--out" if out is not None else "teacher.run_dir", "directory")
     started = time.time()
     data = load_training_data(recipe, store)
     obs_dim = data.train.obs.shape[-1]
     model_meta = teacher_model_meta(recipe, data.spec, obs_dim)
+    network = cfg.network
+    require_memory(
+        training_bytes(model_meta, cfg.batch_size),
+        f"training teacher.network ({network.kind}, width {network.width}, depth {network.depth}) at "
+        f"teacher.batch_size {cfg.batch_size}",
+    )
     torch.manual_seed(recipe.seed)  # network initialisation is part of the recipe's reproducibility
     model = build_denoiser(model_meta)
     settings = train_settings(cfg, steps, recipe.seed)
     task = DenoisingTask(data, cfg.train_sigma_mean, cfg.train_sigma_std, cfg.obs_noise)
     try:
-        result = train(
-            model, task, settings, run_dir, resume=resume, device=device, quiet=quiet, description="train-teacher"
-        )
+        with writing(run_dir, "the teacher run"):
+            result = train(
+                model, task, settings, run_dir, resume=resume, device=device, quiet=quiet, description="train-teacher"
+            )
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if not _is_rank_zero():
@@ -83,7 +93,8 @@ def train_teacher(
     )
     tensors = {f"model.{k}": v for k, v in result.ema.state_dict().items()}
     tensors.update(data.normalizer.state_tensors())
-    save_policy(run_dir / "policy.safetensors", tensors, meta)
+    with writing(run_dir, "the teacher's policy file"):
+        save_policy(run_dir / "policy.safetensors", tensors, meta)
     summary = {
         "stage": "train-teacher",
         "method": meta["method"],
@@ -100,16 +111,18 @@ def train_teacher(
         "resumed_from": result.resumed_from,
         "seconds": time.time() - started,
     }
-    atomic_write_json(
-        run_dir / "manifest.json",
-        manifest(
-            recipe.resolved(),
-            stage=stage,
-            dataset=str(store),
-            dataset_sha256=data.dataset_sha256,
-            summary=summary,
-        ),
-    )
+    # The dataset as an absolute path: `fodmp distill --teacher RUN` finds it from any directory.
+    with writing(run_dir, "the teacher's manifest"):
+        atomic_write_json(
+            run_dir / "manifest.json",
+            manifest(
+                recipe.resolved(),
+                stage=stage,
+                dataset=str(Path(store).resolve()),
+                dataset_sha256=data.dataset_sha256,
+                summary=summary,
+            ),
+        )
     return summary
 
 

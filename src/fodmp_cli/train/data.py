@@ -14,6 +14,7 @@ from fodmp_cli.data.normalizer import Normalizer
 from fodmp_cli.data.replay_buffer import ReplayBuffer
 from fodmp_cli.data.windows import Windows, build_windows, split_episodes
 from fodmp_cli.errors import UserError
+from fodmp_cli.memory import require_memory
 from fodmp_cli.recipe import Recipe
 
 if TYPE_CHECKING:
@@ -31,6 +32,26 @@ class TrainingData:
     val_episodes: list[int]
     dataset_sha256: str
     dataset_seeds: list[int]
+
+
+#: bytes per window value while windows are built: the float64 parts, their concatenation, the float32 result
+_WINDOW_BYTES_PER_VALUE = 20
+
+
+def check_window_sizes(recipe: Recipe, store_path: Path, lengths: list[int], obs_dim: int, spec: EnvSpec) -> None:
+    """Refuse, before building them, windows no demonstration fills or that would not fit in memory."""
+    horizon = recipe.horizon
+    longest = max(lengths, default=0)
+    if horizon.pred > longest:
+        raise UserError(
+            f"horizon.pred {horizon.pred}: longer than the longest episode of {store_path} ({longest} steps); a plan "
+            "cannot learn to predict past what the demonstrations show"
+        )
+    dof = spec.action_mapping.trajectory_dim
+    values = sum(lengths) * (horizon.obs * obs_dim + horizon.pred * dof + 2 * dof)
+    require_memory(
+        _WINDOW_BYTES_PER_VALUE * values, f"the training windows of horizon.obs {horizon.obs} / pred {horizon.pred}"
+    )
 
 
 def load_training_data(recipe: Recipe, store_path: Path, normalizer: Normalizer | None = None) -> TrainingData:
@@ -59,6 +80,7 @@ def load_training_data(recipe: Recipe, store_path: Path, normalizer: Normalizer 
         episodes = [episode_arrays(buffer.episode(i), plugin, spec) for i in range(buffer.n_episodes)]
     except ValueError as exc:
         raise UserError(f"{store_path}: {exc}") from None
+    check_window_sizes(recipe, store_path, [len(e.obs) for e in episodes], episodes[0].obs.shape[1], spec)
     train_idx, val_idx = split_episodes(len(episodes), recipe.data.val_fraction, recipe.seed)
     if normalizer is None:
         normalizer = fit_normalizer([episodes[i] for i in train_idx])

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import base64
 import copy
-import fcntl
 import json
 import math
 import os
@@ -35,7 +34,7 @@ from safetensors.torch import load as load_safetensors_bytes
 from safetensors.torch import save as save_safetensors_bytes
 from torch.nn.parallel import DistributedDataParallel
 
-from fodmp_cli.artifacts import atomic_save_safetensors, atomic_write_bytes
+from fodmp_cli.artifacts import atomic_save_safetensors, atomic_write_bytes, try_lock
 from fodmp_cli.errors import StageError
 from fodmp_cli.interrupts import Interrupted, signal_number_of, sigterm_interrupts
 from fodmp_cli.process_exit import mark_process_group_used
@@ -569,18 +568,6 @@ class _Window:
 # the loop
 
 
-def _lock_run_dir(run_dir: Path) -> IO[str] | None:
-    """An exclusive lock on the run directory (two writers would interleave checkpoints); None when another
-    process holds it. The kernel drops the lock when its holder dies, SIGKILL included."""
-    fh = open(run_dir / ".train.lock", "a")  # noqa: SIM115 - held open for the whole run
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        fh.close()
-        return None
-    return fh
-
-
 def train(
     model: torch.nn.Module,
     task: TrainTask,
@@ -625,7 +612,7 @@ def train(
                     problem = _EXISTING_RUN
                 else:
                     run_dir.mkdir(parents=True, exist_ok=True)
-                    lock = _lock_run_dir(run_dir)
+                    lock = try_lock(run_dir / ".train.lock")  # two writers would interleave checkpoints
                     problem = _OK if lock is not None else _LOCKED
             problem = _broadcast_int(problem, ranks, dev)
             if problem == _EXISTING_RUN:
