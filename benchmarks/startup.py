@@ -109,7 +109,7 @@ def main() -> None:
     document = {
         "python": sys.version.split()[0],
         "cpus": os.cpu_count(),
-        "load_average": list(os.getloadavg()),
+        "load_average_at_end": list(os.getloadavg()),
         "repeats": args.repeats,
         "commands": results,
         "skipped": skipped,
