@@ -284,3 +284,16 @@ def _write(path: Path, text: str) -> Path:
 def _mkdir(path: Path) -> Path:
     path.mkdir()
     return path
+
+
+def test_variants_of_one_method_are_told_apart_minimally(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = tmp_path / "runs"
+    env = {"task": "reach-v3"}
+    write_run(root, "reach/student", 0, "distill", eval_report("fodmp", "reach", 0.9), env=env)
+    write_run(root, "reach-w256/student", 0, "distill", eval_report("fodmp", "reach", 0.8), env=env, width=256)
+    write_run(root, "reach-w256-seed1/student", 1, "distill", eval_report("fodmp", "reach", 0.7), env=env, width=256)
+    out = tmp_path / "report"
+    assert run_report(capsys, str(root), "-o", str(out))[0] == 0
+    rows = table_rows((out / "report.md").read_text(), "## Success per task")[1:]
+    # the two width-256 runs are seeds of one configuration (their names differ, their recipes do not)
+    assert sorted((row[2], row[3]) for row in rows) == [("fodmp [reach-w256]", "0, 1"), ("fodmp [reach]", "0")]

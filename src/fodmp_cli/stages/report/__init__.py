@@ -33,6 +33,7 @@ from fodmp_cli.stages.report.tables import (
     sources_table,
     tasks_table,
 )
+from fodmp_cli.text import plural
 
 TITLE = "fodmp report"
 #: methods side by side in one motion figure at most (more would be unreadably narrow)
@@ -81,8 +82,9 @@ def build(inputs: Inputs, bar: ProgressBar) -> tuple[list[Block], dict[str, byte
     images: dict[str, bytes] = {}
     blocks: list[Block] = [
         Paragraph(
-            f"From {len(inputs.reports)} eval reports ({len(policies)} policies: a method on a task under one eval "
-            f"setting, over its training seeds) and {len(inputs.logs)} training logs; written by fodmp {__version__} "
+            f"From {plural(len(inputs.reports), 'eval report')} ({plural(len(policies), 'policy', 'policies')}: a "
+            f"method on a task under one eval setting, over its training seeds) and "
+            f"{plural(len(inputs.logs), 'training log')}; written by fodmp {__version__} "
             f"on {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}. docs/report.md explains every "
             "number."
         )

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import re
 import statistics
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -119,7 +119,7 @@ class Policy:
         successes = sum(round(float(r.data["success_rate"]) * int(r.data["episodes"])) for r in self.reports)
         return wilson_interval(successes, self.episodes)
 
-    def mean_of(self, read: Any) -> float | None:
+    def mean_of(self, read: Callable[[Mapping[str, Any]], float | None]) -> float | None:
         """Mean over the reports of ``read(report data)``; None where any report lacks it."""
         values = [read(r.data) for r in self.reports]
         return statistics.fmean(values) if values and all(v is not None for v in values) else None
@@ -180,23 +180,24 @@ def policies_of(reports: Iterable[EvalReport]) -> tuple[list[Policy], list[str]]
 
 def _label(policies: Sequence[Policy]) -> None:
     """A policy's label is its method, plus the eval's latency model when simulated, plus what tells it from another
-    policy of the method on the same task: the recipe's name (or its configuration's fingerprint), the eval seeds."""
+    policy of that label on the same task: its recipe's name, else its eval seeds, else its configuration's
+    fingerprint, each added only where the ones before leave two policies alike."""
     for policy in policies:
         policy.label = policy.method + ("" if policy.latency_model == "0" else f" @{policy.latency_model}")
-    by_label: dict[tuple[str, str], list[Policy]] = {}
-    for policy in policies:
-        by_label.setdefault((policy.task, policy.label), []).append(policy)
-    for same in by_label.values():
-        if len(same) < 2:
-            continue
-        configurations = {p.configuration for p in same}
-        names_tell = len({p.recipe_name for p in same}) == len(configurations)
-        for policy in same:
-            if len(configurations) > 1:
-                policy.label += f" [{policy.recipe_name if names_tell else policy.configuration}]"
-            if len({p.setting for p in same}) > 1:
-                _, episodes, first_seed, _ = policy.setting
-                policy.label += f" (seeds {first_seed}+{episodes})"
+    qualifiers: list[Callable[[Policy], str | None]] = [
+        lambda p: f"[{p.recipe_name}]" if p.recipe_name else None,
+        lambda p: f"(seeds {p.setting[2]}+{p.setting[1]})",
+        lambda p: f"[{p.configuration}]" if p.configuration else None,
+    ]
+    for qualify in qualifiers:
+        alike: dict[tuple[str, str], list[Policy]] = {}
+        for policy in policies:
+            alike.setdefault((policy.task, policy.label), []).append(policy)
+        for same in alike.values():
+            if len(same) > 1 and len({qualify(p) for p in same}) > 1:
+                for policy in same:
+                    qualifier = qualify(policy)
+                    policy.label += f" {qualifier}" if qualifier else ""
 
 
 # -------------------------------------------------------------------------------------------------------------
