@@ -16,6 +16,7 @@ from pydantic import ValidationError
 from fodmp_cli import registry
 from fodmp_cli.api import EnvPlugin
 from fodmp_cli.data.replay_buffer import ReplayBuffer
+from fodmp_cli.text import plural
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 #: GIF frame delays are whole centiseconds, and browsers play a delay under 2 cs as 10 cs (several times too slow)
@@ -148,7 +149,7 @@ def render_episode(
     ``on_frame`` is called once per frame rendered (progress reporting).
     """
     if not 0 <= index < buffer.n_episodes:
-        raise IndexError(f"episode {index} out of range: {buffer.path} has {buffer.n_episodes} episodes")
+        raise IndexError(f"episode {index} out of range: {buffer.path} has {plural(buffer.n_episodes, 'episode')}")
     plugin = plugin_for_store(buffer)
     spec = plugin.spec()
     fps = fps if fps is not None else 1.0 / spec.control_dt
