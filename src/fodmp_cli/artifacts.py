@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import IO, Any, Literal
 
 import torch
-from safetensors.torch import save_file
+from safetensors.torch import save
 
 from fodmp_cli import __version__
 from fodmp_cli.errors import StageError, UserError
@@ -54,8 +54,8 @@ def writing(path: Path, what: str) -> Iterator[None]:
     try:
         yield
     except OSError as exc:
-        where = exc.filename if exc.filename else path
-        raise StageError(f"{path}: cannot write {what}: {exc.strerror or exc} ({where})") from None
+        where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(path) else ""
+        raise StageError(f"{path}: cannot write {what}: {exc.strerror or exc}{where}") from None
 
 
 def try_lock(lock_file: Path) -> IO[str] | None:
@@ -92,17 +92,9 @@ def atomic_write_json(path: Path, data: Any) -> None:
 def atomic_save_safetensors(
     path: Path, tensors: Mapping[str, torch.Tensor], metadata: dict[str, str] | None = None
 ) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, tmp, metadata=metadata)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    # Serialized in memory, then written as any file: a full disk is an OSError naming the file (safetensors'
+    # own writer reports it as a SafetensorError of its own).
+    atomic_write_bytes(path, save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, metadata=metadata))
 
 
 def file_sha256(path: Path) -> str:

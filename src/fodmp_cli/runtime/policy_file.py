@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file
 
@@ -97,17 +97,16 @@ def _stored_metadata(path: Path) -> tuple[str, str | None]:
 
 def _validated(path: Path, meta: dict[str, Any]) -> None:
     """UserError naming every key of ``meta`` that is missing, mistyped, out of range or inconsistent."""
-    for model, data, prefix in (
-        (PolicyMetadata, meta, []),
-        (SAMPLERS.get(meta.get("kind")), meta.get("sampler"), ["sampler"]),
-    ):
-        if model is None:  # no kind: the first pass named it
-            continue
+
+    def check(model: type[BaseModel], data: Any, prefix: list[str]) -> None:
         try:
             model.model_validate(data)
         except ValidationError as exc:
             problems = format_validation_error(exc, model, prefix)
             raise UserError("\n".join(f"{path}: metadata {p}" for p in problems)) from None
+
+    check(PolicyMetadata, meta, [])
+    check(SAMPLERS[meta["kind"]], meta["sampler"], ["sampler"])  # its keys depend on the kind, now known valid
 
 
 def read_policy_metadata(path: Path, trust_unverified: bool = False) -> dict[str, Any]:
