@@ -355,7 +355,7 @@ def test_run_skips_up_to_date_stages_and_resumes_interrupted_ones(
     capsys.readouterr()
     assert main(["run", RECIPE, "--set", "distill.steps=20", "--quiet"]) == 0  # all up to date: the text summary
     text = capsys.readouterr().out
-    assert text.count("(1 calls, 8 steps of each plan executed)") == 1
+    assert text.count("(1 network call, fused planner, 8 steps of each plan executed)") == 1 and "report: " in text
     assert "both evals reused from earlier runs" in text
 
 

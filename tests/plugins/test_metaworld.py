@@ -16,6 +16,7 @@ from gymnasium.utils.env_checker import check_env
 from pydantic import ValidationError
 
 from fodmp_cli import registry
+from fodmp_cli.recipe import load_raw
 from fodmp_metaworld import GYM_ID, RECORD_SHAPES, MetaWorldConfig, MetaWorldPlugin
 
 REPO = Path(__file__).resolve().parents[2]
@@ -106,7 +107,8 @@ class TestConfig:
 
     @pytest.mark.parametrize("task", NINE_TASKS)
     def test_task_recipes(self, task: str) -> None:
-        data = yaml.safe_load((RECIPES / f"metaworld-{task}.yaml").read_text())
+        """A task recipe is a stub on recipes/base/metaworld.yaml: its name and task, the rest shared."""
+        data = load_raw(RECIPES / f"metaworld-{task}.yaml")
         assert data["name"] == f"metaworld-{task}"
         env = dict(data["env"])
         assert env.pop("name") == "metaworld"
@@ -114,10 +116,11 @@ class TestConfig:
         assert data["data"]["episodes"] == 50 and data["eval"]["episodes"] == 50
         assert data["decoder"]["name"] == "prodmp"
         assert data["horizon"] == {"obs": 2, "pred": 16, "act": 8}
+        assert yaml.safe_load((RECIPES / f"metaworld-{task}.yaml").read_text())["extends"] == "base/metaworld.yaml"
 
     @pytest.mark.parametrize("suite", ["easy", "medium", "hard"])
     def test_suite_recipes(self, suite: str) -> None:
-        data = yaml.safe_load((RECIPES / f"metaworld-{suite}.yaml").read_text())
+        data = load_raw(RECIPES / f"metaworld-{suite}.yaml")
         env = dict(data["env"])
         assert env.pop("name") == "metaworld"
         assert MetaWorldConfig.model_validate(env).suite == suite

@@ -26,11 +26,13 @@ def run_command(
     for stage, info in report["stages"].items():
         lines.append(f"  {stage:<14} {info['status']}")
     for label, ev in report["eval"].items():
-        lat = ev["latency_ms"]
+        lat, (low, high) = ev["latency_ms"], ev["success_ci95"]
+        calls = ev["network_calls_per_plan"]
         lines.append(
-            f"  {label:<8} {ev['method']:<8} success {ev['success_rate']:.1%} over {ev['episodes']} episodes, "
-            f"score {ev['mean_score']:.3f}, plan p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms "
-            f"({ev['network_calls_per_plan']} calls, {ev['act_steps']} steps of each plan executed)"
+            f"  {label:<8} {ev['method']:<8} success {ev['success_rate']:.1%} (95% CI {low:.0%}-{high:.0%}) over "
+            f"{ev['episodes']} episode{'s' if ev['episodes'] != 1 else ''}, score {ev['mean_score']:.3f}, plan p50 "
+            f"{lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms ({calls} network call{'s' if calls != 1 else ''}, "
+            f"{lat.get('planner', 'general')} planner, {ev['act_steps']} steps of each plan executed)"
         )
     timing, reused = "p50", report["eval_reused"]
     if reused:
@@ -44,6 +46,8 @@ def run_command(
             " `fodmp eval` both back to back to compare them"
         )
     lines.append(f"  student plans {report['speedup_p50']:.1f}x faster than the teacher ({timing})")
+    if report.get("report"):
+        lines.append(f"  report: {report['report']}")
     emit(report, as_json, "\n".join(lines))
 
 

@@ -1,5 +1,5 @@
-"""``fodmp run``: collect -> train-teacher -> [train-init-teacher] -> [record-rollouts] -> distill -> eval, skipping
-current stages.
+"""``fodmp run``: collect -> train-teacher -> [train-init-teacher] -> [record-rollouts] -> distill -> eval -> report,
+skipping current stages.
 
 Each stage's cache key is a digest of the recipe sections it depends on, chained through the stages
 before it (a changed ``env`` re-runs everything; a changed ``distill`` re-runs only distill and its eval; a
@@ -28,6 +28,7 @@ from fodmp_cli.recipe import Recipe
 from fodmp_cli.stages.collect import collect
 from fodmp_cli.stages.distill import distill
 from fodmp_cli.stages.evaluate import evaluate
+from fodmp_cli.stages.report import write_report
 from fodmp_cli.stages.stamps import (
     EVAL_SECTIONS,
     _init_teacher_key,
@@ -237,6 +238,10 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
     # An up-to-date eval's plan times were taken when it ran, perhaps on another day, under another load or another
     # fodmp's planner, so a ratio to a fresh one compares loosely; the summary says which were reused.
     report["eval_reused"] = reused
+    # The figures people look at, from both runs' eval reports and training curves (docs/report.md).
+    report_dir = teacher_dir.parent / "report"
+    write_report([teacher_dir, student_dir], report_dir, quiet=True)
+    report["report"] = str(report_dir / "report.md")
     return report
 
 
