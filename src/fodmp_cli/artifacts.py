@@ -13,13 +13,13 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import IO, Any, Literal
-
-import torch
-from safetensors.torch import save
+from typing import IO, TYPE_CHECKING, Any, Literal
 
 from fodmp_cli import __version__
 from fodmp_cli.errors import StageError, UserError
+
+if TYPE_CHECKING:
+    import torch
 
 PACKAGES = ("torch", "numpy", "zarr", "gymnasium", "pymunk", "mujoco", "metaworld", "eclipse-zenoh", "safetensors")
 
@@ -75,6 +75,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o644)  # mkstemp's 0600 would make every report and policy file unreadable to anyone else
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -92,6 +93,9 @@ def atomic_write_json(path: Path, data: Any) -> None:
 def atomic_save_safetensors(
     path: Path, tensors: Mapping[str, torch.Tensor], metadata: dict[str, str] | None = None
 ) -> None:
+    # Imported here, so commands that only write JSON (report, dataset info) start without torch.
+    from safetensors.torch import save
+
     # Serialized in memory, then written as any file: a full disk is an OSError naming the file (safetensors'
     # own writer reports it as a SafetensorError of its own).
     atomic_write_bytes(path, save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, metadata=metadata))
