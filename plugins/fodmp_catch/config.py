@@ -109,6 +109,11 @@ class CatchConfig(PluginConfig):
     noise_vel_start: float = Field(0.3, ge=0.0, le=5.0, description="ball velocity estimate std at release (m/s)")
     noise_vel_end: float = Field(0.03, ge=0.0, le=5.0, description="ball velocity estimate std late in flight")
     noise_decay: float = Field(0.15, gt=0.0, le=5.0, description="time constant of the std's decay after release")
+    tracker: Literal["filtered", "raw"] = Field(
+        "filtered",
+        description="what the observation's ball estimate is: the tracker's Kalman-filtered estimate of its noisy "
+        "detections (filtered), or the detections themselves (raw)",
+    )
     success_speed: float = Field(0.3, gt=0.0, description="ball speed relative to the net below which it rests")
     success_hold: float = Field(0.1, ge=0.0, description="time the ball must rest in the net for a catch")
     render_size: int = Field(256, ge=16, le=1024, description="rendered frame height and width in pixels")

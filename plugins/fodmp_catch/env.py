@@ -18,11 +18,12 @@ optional quadratic drag, applied as a force every substep).
 
 Observation (13-D float32): the tracker's ball position estimate (3) and velocity estimate (3), the
 net's centre position (3) and velocity (3), all in world coordinates, and the released flag (1).
-Before the release the estimate is the held ball, exactly, with velocity 0. In flight each estimate
-is the true state plus white Gaussian noise whose std decays with the time ``tau`` since the release,
-``std(tau) = end + (start - end) exp(-tau / noise_decay)`` (position and velocity separately), as a
-camera tracker's estimate improves as the flight goes on. The noise comes from a generator seeded by
-the throw's ``noise_seed``, so an episode is a function of its seed (or of its replayed throw).
+Before the release the estimate is the held ball, exactly, with velocity 0. In flight the tracker
+(:mod:`fodmp_catch.tracker`) detects the ball with white Gaussian noise whose std decays with the time
+``tau`` since the release, ``std(tau) = end + (start - end) exp(-tau / noise_decay)`` (position and
+velocity separately), and reports its Kalman-filtered estimate (``tracker: filtered``, default; ``raw``
+reports the detections). The noise comes from a generator seeded by the throw's ``noise_seed``, so an
+episode is a function of its seed (or of its replayed throw).
 
 Success (``info["is_success"]``): the ball's centre lies inside the net's inner volume and moves
 slower than ``success_speed`` relative to the net, at the ends of consecutive control steps spanning
@@ -40,7 +41,6 @@ Reward = score.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -52,6 +52,7 @@ from gymnasium import spaces
 from fodmp_catch.config import CatchConfig
 from fodmp_catch.model import BALL_RADIUS, NET_INNER, Geometry, build_model
 from fodmp_catch.throws import RELEASE_HEIGHT, Throw, ThrowOptions, draw_throw, parse_throw
+from fodmp_catch.tracker import BallTracker
 
 GYM_ID = "fodmp/Catch-v0"
 OBS_DIM = 13
@@ -83,14 +84,6 @@ def scene_geometry(config: CatchConfig) -> Geometry:
         ranges=((-half_w, half_w), (-0.75 * depth, 0.25 * depth), (-half_h, half_h)),
         thrower=(0.0, config.throw_distance, RELEASE_HEIGHT),
     )
-
-
-def estimate_std(config: CatchConfig, tau: float) -> tuple[float, float]:
-    """Std of the tracker's position (m) and velocity (m/s) estimates ``tau`` seconds after release."""
-    decay = math.exp(-max(tau, 0.0) / config.noise_decay)
-    pos = config.noise_pos_end + (config.noise_pos_start - config.noise_pos_end) * decay
-    vel = config.noise_vel_end + (config.noise_vel_start - config.noise_vel_end) * decay
-    return pos, vel
 
 
 class CatchEnv(gymnasium.Env):
@@ -146,7 +139,7 @@ class CatchEnv(gymnasium.Env):
         self._rest_time = 0.0
         self._caught = False
         self._failure: str | None = None
-        self._noise = np.random.default_rng(0)
+        self._tracker = BallTracker(self.config, np.random.default_rng(0))
         self._obs = np.zeros(OBS_DIM, dtype=np.float32)
         mujoco.mj_forward(self.model, self.data)
 
@@ -178,7 +171,7 @@ class CatchEnv(gymnasium.Env):
         self._rest_time = 0.0
         self._caught = False
         self._failure = None
-        self._noise = np.random.default_rng(throw.noise_seed)
+        self._tracker = BallTracker(self.config, np.random.default_rng(throw.noise_seed))
         self._v_ref = np.zeros(3)
         mujoco.mj_resetData(self.model, self.data)
         self._hold_ball()
@@ -294,16 +287,10 @@ class CatchEnv(gymnasium.Env):
 
     def _observe(self) -> np.ndarray:
         data = self.data
-        ball_pos = data.qpos[3:6].copy()
-        if self._released:
-            std_pos, std_vel = estimate_std(self.config, self._time_since_release() or 0.0)
-            noise = self._noise.standard_normal(6)
-            estimate_pos = ball_pos + std_pos * noise[:3]
-            estimate_vel = data.qvel[3:6] + std_vel * noise[3:]
-        else:
-            estimate_pos, estimate_vel = ball_pos, np.zeros(3)
+        tau = self._time_since_release() or 0.0
+        estimate = self._tracker.observe(self._released, data.qpos[3:6].copy(), data.qvel[3:6].copy(), tau)
         return np.concatenate(
-            [estimate_pos, estimate_vel, data.site_xpos[self._net_site], data.qvel[0:3], [float(self._released)]]
+            [estimate, data.site_xpos[self._net_site], data.qvel[0:3], [float(self._released)]]
         ).astype(np.float32)
 
     def _ball_in_net(self) -> tuple[bool, float]:

@@ -5,11 +5,11 @@ and the config (noise model, limits, workspace), and acts only through the veloc
 
 Every control step after the release:
 
-1. **Filter.** A Kalman filter on the ball's position and velocity, with ballistic dynamics (an
-   extended one, linearised, when ``air_drag`` is on) and the tracker's known, decaying noise. It is
-   started from the first estimate in flight plus one pseudo-measurement: the ball left the held
-   position it was seen at, some time within the last control step (uniform, so the release time is
-   known to ``control_dt / sqrt(12)``).
+1. **Filter.** With the env's default ``tracker: filtered`` the observation is already a filtered estimate,
+   which the expert takes as it is. With ``tracker: raw`` (white-noise detections) it runs the same Kalman
+   filter itself (``tracker.py``), started from the first estimate in flight plus one pseudo-measurement: the
+   ball left the held position it was seen at, some time within the last control step (uniform, so the
+   release time is known to ``control_dt / sqrt(12)``).
 2. **Predict** when the ball crosses the catching plane (``y`` of the net's start) and where.
 3. **Share** the acceleration budget (``0.95 a_max``): the give below takes what its velocity bump
    needs (at least ``min_accel_y`` for corrections in y), the x/z move the rest.
@@ -42,10 +42,11 @@ from typing import Any
 import numpy as np
 
 from fodmp_catch.config import INTERCEPT_MARGIN, CatchConfig
-from fodmp_catch.env import estimate_std, scene_geometry
-from fodmp_catch.throws import GRAVITY, flight, min_move_time
+from fodmp_catch.env import scene_geometry
+from fodmp_catch.throws import flight, min_move_time
+from fodmp_catch.tracker import BallFilter
 
-__all__ = ["BallFilter", "CatchExpert", "ExpertSettings"]
+__all__ = ["CatchExpert", "ExpertSettings"]
 
 
 @dataclass(frozen=True)
@@ -60,58 +61,6 @@ class ExpertSettings:
     accel_margin: float = 1.5  # chosen acceleration = this x the triangular profile's
     limit_fraction: float = 0.95  # use at most this fraction of v_max and a_max
     z_bias: float = 0.0  # m the net aims below (+) the predicted crossing height
-
-
-class BallFilter:
-    """Kalman filter on ``[p, v]`` (6-D) of the ball in flight, from noisy ``(p, v)`` estimates."""
-
-    def __init__(self, config: CatchConfig) -> None:
-        self.config = config
-        self.x = np.zeros(6)
-        self.P = np.eye(6)
-        self.started = False
-
-    def _noise(self, tau: float) -> np.ndarray:
-        std_pos, std_vel = estimate_std(self.config, tau)
-        return np.diag([max(std_pos, 1e-4) ** 2] * 3 + [max(std_vel, 1e-3) ** 2] * 3)
-
-    def start(self, estimate: np.ndarray, held: np.ndarray, tau: float) -> None:
-        """First estimate in flight, ``tau`` (expected) seconds after the release from ``held``."""
-        self.x = np.asarray(estimate, dtype=np.float64).copy()
-        self.P = self._noise(tau)
-        # pseudo-measurement: the release position, p - v tau + g tau^2 / 2 = held (tau uncertain)
-        tau_std = self.config.control_dt / math.sqrt(12.0)
-        H = np.hstack([np.eye(3), -tau * np.eye(3)])
-        velocity = self.x[3:]
-        R = tau_std**2 * np.outer(velocity, velocity) + 1e-8 * np.eye(3)
-        self._update(np.asarray(held, dtype=np.float64) - 0.5 * GRAVITY * tau * tau, H, R)
-        self.started = True
-
-    def predict(self, dt: float) -> None:
-        drag = self.config.air_drag
-        p, v = self.x[:3], self.x[3:]
-        F = np.eye(6)
-        if drag == 0.0:
-            self.x = np.concatenate([p + v * dt + 0.5 * GRAVITY * dt * dt, v + GRAVITY * dt])
-            F[:3, 3:] = dt * np.eye(3)
-        else:
-            speed = max(float(np.linalg.norm(v)), 1e-9)
-            J = -drag * (speed * np.eye(3) + np.outer(v, v) / speed)  # d accel / d v
-            F[:3, 3:] = dt * np.eye(3) + 0.5 * dt * dt * J
-            F[3:, 3:] = np.eye(3) + dt * J
-            p_new, v_new = flight(p, v, dt, drag, step=dt / 2)
-            self.x = np.concatenate([p_new, v_new])
-        Q = np.diag([1e-8] * 3 + [1e-6] * 3)  # the model is exact but for drag's linearisation
-        self.P = F @ self.P @ F.T + Q
-
-    def update(self, estimate: np.ndarray, tau: float) -> None:
-        self._update(np.asarray(estimate, dtype=np.float64), np.eye(6), self._noise(tau))
-
-    def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
-        S = H @ self.P @ H.T + R
-        K = np.linalg.solve(S, H @ self.P).T
-        self.x = self.x + K @ (z - H @ self.x)
-        self.P = (np.eye(6) - K @ H) @ self.P
 
 
 class CatchExpert:
@@ -153,9 +102,12 @@ class CatchExpert:
             self.held = ball[:3].copy()
             desired = np.zeros(3)
         else:
-            if not self.filter.started:
+            if self.config.tracker == "filtered":
+                # the env's tracker already filters its detections: its estimate is the expert's too
+                self.filter.x, self.filter.started = ball.copy(), True
+            elif not self.filter.started:
                 self.release_time = self.time - dt / 2
-                self.filter.start(ball, self.held, dt / 2)
+                self.filter.start(ball, self.held, dt / 2, dt / math.sqrt(12.0))
             else:
                 self.filter.predict(dt)
                 self.filter.update(ball, self.time - self.release_time)

@@ -207,7 +207,7 @@ def test_model_sizes_and_timestep() -> None:
 def test_free_flight_follows_the_ballistic_formula_and_lands_where_predicted() -> None:
     """A short throw, nothing in the way: the ball flies p0 + v0 t + g t^2 / 2 (up to semi-implicit Euler's
     g t h / 2) and touches the floor where and when that parabola does."""
-    env = make_env(noise_pos_start=0.0, noise_pos_end=0.0, noise_vel_start=0.0, noise_vel_end=0.0)
+    env = make_env(noise_pos_start=0.0, noise_pos_end=0.0, noise_vel_start=0.0, noise_vel_end=0.0, tracker="raw")
     p0, landing, t_land = np.array([0.1, 3.0, 1.2]), np.array([0.3, 1.0, BALL_RADIUS]), 0.7
     v0 = solve_release_velocity(p0, landing, t_land)
     obs, info = env.reset(options={"throw": released_throw(env, release_pos=p0.tolist(), release_vel=v0.tolist())})
@@ -471,8 +471,9 @@ def test_observation_before_and_after_release() -> None:
     assert all(e > 0 for _, e in errors)  # noisy from the first estimate on
 
 
-def test_estimate_noise_shrinks_through_the_flight() -> None:
-    env = make_env(difficulty="easy")
+def _estimate_errors(tracker: str) -> tuple[float, float]:
+    """Std of the observation's x estimate error early (< 80 ms after release) and late (> 0.5 s) in flight."""
+    env = make_env(difficulty="easy", tracker=tracker)
     early, late = [], []
     for seed in range(0, 60, 3):
         env.reset(seed=seed)
@@ -483,10 +484,20 @@ def test_estimate_noise_shrinks_through_the_flight() -> None:
                 (early if tau < 0.08 else late if tau > 0.5 else []).append(obs[0] - info["ball_pos"][0])
             if terminated:
                 break
-    std_early, std_late = np.std(early), np.std(late)
+    return float(np.std(early)), float(np.std(late))
+
+
+def test_detection_noise_shrinks_through_the_flight() -> None:
+    std_early, std_late = _estimate_errors("raw")
     assert 0.015 < std_early < 0.04  # 0.03 at release, decaying over 0.15 s
     assert std_late < 0.009  # 0.005 late in flight
     assert std_late < std_early / 3
+
+
+def test_the_filtered_estimate_is_better_than_the_detections_and_improves() -> None:
+    raw_early, raw_late = _estimate_errors("raw")
+    early, late = _estimate_errors("filtered")
+    assert early < raw_early and late < raw_late / 2 and late < early / 3
 
 
 # ------------------------------------------------------------------------------------------------ rendering

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from fodmp_catch import CatchConfig, CatchEnv, CatchExpert, CatchPlugin
-from fodmp_catch.expert import BallFilter
+from fodmp_catch.tracker import BallFilter
 
 
 def run_episode(config: CatchConfig, seed: int, ball_delay_steps: int = 0) -> tuple[dict, list[np.ndarray]]:
@@ -79,7 +79,7 @@ def test_expert_catches_with_air_drag() -> None:
 
 
 def test_ball_filter_converges_on_the_true_state() -> None:
-    config = CatchConfig(difficulty="hard")
+    config = CatchConfig(difficulty="hard", tracker="raw")  # the filter run by hand on the raw detections
     env = CatchEnv(config=config)
     obs, info = env.reset(seed=8)
     ball_filter, held = BallFilter(config), obs[0:3].astype(np.float64)
@@ -90,7 +90,7 @@ def test_ball_filter_converges_on_the_true_state() -> None:
         if obs[12] > 0.5:
             if release_time is None:
                 release_time = time - config.control_dt / 2
-                ball_filter.start(obs[0:6], held, config.control_dt / 2)
+                ball_filter.start(obs[0:6], held, config.control_dt / 2, config.control_dt / 12**0.5)
             else:
                 ball_filter.predict(config.control_dt)
                 ball_filter.update(obs[0:6], time - release_time)
