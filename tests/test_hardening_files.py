@@ -131,6 +131,8 @@ def output_commands(store: Path, teacher: Path, base: Path) -> list[list[str]]:
         ["distill", RECIPE, "--teacher", str(teacher), "--data", str(store), "--out", str(out), "-q"],
         ["export", "safetensors", str(teacher), "-o", f"{out}.safetensors"],
         ["dataset", "render", str(store), "-o", f"{out}.gif", "-q"],
+        ["eval", str(teacher), "--episodes", "1", "--out", f"{out}.json"],
+        ["eval", str(teacher), "--episodes", "1", "--record-inputs", f"{out}.safetensors"],
     ]
 
 

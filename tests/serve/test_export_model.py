@@ -169,3 +169,19 @@ def test_export_flag_errors(student: Path, capsys: pytest.CaptureFixture[str], t
     assert code == 2 and "is the source policy file itself" in err
     code, _, err = run_cli(capsys, "export", "safetensors", str(tmp_path / "nope"), "-o", str(tmp_path / "m.st"))
     assert code == 2 and "no such run directory or model file" in err
+    code, _, err = run_cli(capsys, "export", "safetensors", str(student), "-o", str(tmp_path / "typo" / "m.st"))
+    assert code == 2 and f"directory {tmp_path / 'typo'} does not exist" in err and not (tmp_path / "typo").exists()
+
+
+def test_a_runs_weights_file_and_a_recipe_are_pointed_to_what_the_command_takes(
+    student: Path, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """inspect/eval on model.safetensors name the policy beside it; on a recipe say what the command takes."""
+    weights = student.parent / "model.safetensors"
+    code, _, err = run_cli(capsys, "inspect", str(weights))
+    assert code == 2 and str(student.parent / "policy.safetensors") in err and "EMA" in err
+    recipe = tmp_path / "x.yaml"
+    recipe.write_text("name: x\n")
+    for command in (["inspect", str(recipe)], ["eval", str(recipe)]):
+        code, _, err = run_cli(capsys, *command)
+        assert code == 2 and "is a recipe" in err and "fodmp run RECIPE" in err, command

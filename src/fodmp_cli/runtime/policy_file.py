@@ -89,8 +89,21 @@ def _stored_metadata(path: Path) -> tuple[str, str | None]:
         with safe_open(str(path), framework="pt") as fh:
             stored = fh.metadata() or {}
     except (SafetensorError, OSError, ValueError) as exc:
+        if path.suffix.lower() in (".yaml", ".yml"):
+            raise UserError(
+                f"{path}: is a recipe; this command takes a run directory or a policy file (e.g. runs/NAME/student "
+                "or its policy.safetensors); `fodmp run RECIPE` trains and evaluates a recipe"
+            ) from None
         raise UserError(f"{path}: not a readable safetensors file ({exc})") from None
     if METADATA_KEY not in stored:
+        policy = path.parent / "policy.safetensors"
+        if path.name in ("model.safetensors", "model_raw.safetensors") and policy.is_file():
+            # A run directory's training weights: the policy beside them is what eval, serve and export read.
+            raise UserError(
+                f"{path}: holds a run's network weights only ({path.name}; model.safetensors is the EMA copy, "
+                f"model_raw.safetensors the trained weights); the policy file with its metadata is {policy} "
+                f"(or give the run directory {path.parent})"
+            )
         raise UserError(f"{path}: safetensors file has no fodmp metadata; was it written by fodmp export?")
     return stored[METADATA_KEY], stored.get(METADATA_DIGEST_KEY)
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 import time
 import warnings
 from collections.abc import Mapping
@@ -20,7 +19,7 @@ from typing import Any, Literal
 import numpy as np
 
 from fodmp_cli import registry
-from fodmp_cli.artifacts import atomic_write_json, file_sha256
+from fodmp_cli.artifacts import atomic_write_json, check_output_path, file_sha256
 from fodmp_cli.data.plan_inputs import save_plan_inputs
 from fodmp_cli.data.render import FrameRecorder, write_video
 from fodmp_cli.errors import StageError, UserError
@@ -230,7 +229,7 @@ def evaluate(
     if overlap:
         raise UserError(f"eval seeds overlap the training episodes' seeds (e.g. {overlap[:3]}); choose another --seed")
     if record_inputs is not None:
-        check_writable(record_inputs, "--record-inputs")
+        check_output_path(record_inputs, "--record-inputs", "file")
     execution, calibrated = resolve_execution(policy_path, meta, latency, lead, rtc, seed, sampler_steps)
     started = time.time()
     recording = record_inputs is not None
@@ -241,8 +240,11 @@ def evaluate(
     video_dir = out_path.parent / "videos" if out_path is not None else Path("videos")
     stem = out_path.stem if out_path is not None else default_name.removesuffix(".json")
     videos = {str(s): str(video_dir / f"{stem}-seed{s}.gif") for s in seeds[: max(video, 0)]}
+    # Every output is refused here, before the rollouts, when it could never be written at the end.
+    if out_path is not None:
+        check_output_path(out_path, "--out", "file")
     if videos:
-        check_writable(video_dir / "probe.gif", "--video")
+        check_output_path(video_dir, "--video", "directory")
 
     def rollout_args(chunk: list[int]) -> tuple[Any, ...]:
         mine = {s: p for s, p in videos.items() if int(s) in chunk}
@@ -287,17 +289,6 @@ def evaluate(
             raise UserError(f"{record_inputs}: cannot write the plan inputs ({exc})") from None
         report["plan_inputs_written_to"] = str(record_inputs)
     return report
-
-
-def check_writable(path: Path, option: str) -> None:
-    """Refuse, before any rollout, an output file path (given as ``option``) that could not be written at the end."""
-    if path.is_dir():
-        raise UserError(f"{path}: is a directory, cannot write there ({option} takes a file path)")
-    parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not os.access(parent, os.W_OK):
-        raise UserError(f"{path}: cannot write there ({parent} is not writable)")
 
 
 def latency_summary(execution: Execution, results: list[dict[str, Any]], calibrated_ms: float | None) -> dict[str, Any]:

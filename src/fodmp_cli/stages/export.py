@@ -67,6 +67,9 @@ def export_safetensors(target: Path, out: Path, trust_unverified: bool = False) 
     if out.resolve() == source:
         raise UserError(f"-o {out}: is the source policy file itself; write the export elsewhere")
     check_output_path(out, "-o", "file")
+    if not out.parent.is_dir():
+        # Like cp: a typo in the directory is refused, not created silently.
+        raise UserError(f"-o {out}: directory {out.parent} does not exist; create it first")
     # Refuses a source whose metadata or tensors are invalid or do not match their digests.
     meta, tensors = read_policy_file(source, trust_unverified)
     smoke_plan(source, meta, tensors)
