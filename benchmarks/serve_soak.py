@@ -26,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))  # serve.py, the sibling benchmark, builds the tiny student
+sys.path.insert(0, str(Path(__file__).parent))  # siblings: serve.py, wire_client.py
 from serve import free_port, tiny_student
+from wire_client import client_config, frame
 
 KEY = "soak/policy"
 WARMUP_ROUNDS = 2
@@ -38,16 +39,6 @@ def rss_mib(pid: int) -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     raise RuntimeError(f"no VmRSS for process {pid}")
-
-
-def frame(header: dict[str, Any] | str, arrays: list[tuple[str, np.ndarray]], version: int = 1) -> bytes:
-    data = [np.ascontiguousarray(a, dtype="<f4") for _, a in arrays]
-    if isinstance(header, dict):
-        specs = [{"name": n, "shape": list(a.shape)} for (n, _), a in zip(arrays, data, strict=True)]
-        head = json.dumps({**header, "arrays": specs}).encode()
-    else:
-        head = header.encode()
-    return struct.pack("<4sHHI", b"FDMP", version, 0, len(head)) + head + b"".join(a.tobytes() for a in data)
 
 
 def malformed(rng: np.random.Generator, obs_shape: tuple[int, int], dof: int) -> list[bytes]:
@@ -103,12 +94,7 @@ def main() -> None:
     try:
         if not ready.wait(120):
             raise RuntimeError("fodmp serve did not start")
-        config = zenoh.Config()
-        config.insert_json5("mode", '"peer"')
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("listen/endpoints", "[]")
-        config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        with zenoh.open(config) as session:
+        with zenoh.open(client_config(endpoint)) as session:
             info = json.loads(next(iter(session.get(f"{KEY}/info", timeout=10))).ok.payload.to_bytes())
             obs_shape, dof = tuple(info["obs_shape"]), int(info["dof"])
             rng = np.random.default_rng(0)
