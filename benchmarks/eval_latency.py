@@ -22,9 +22,10 @@ from pathlib import Path
 import torch
 from threadpoolctl import threadpool_info
 
+from fodmp_cli.artifacts import check_output_path
 from fodmp_cli.errors import UserError
 from fodmp_cli.runtime.policy_file import resolve_policy_path
-from fodmp_cli.stages.evaluate import check_writable, evaluate
+from fodmp_cli.stages.evaluate import evaluate
 
 
 def measure(policies: list[str], episodes: int, seed: int, repeats: int) -> dict:
@@ -74,7 +75,7 @@ def main() -> None:
     if len(args.policies) < 2 or args.episodes < 1 or args.repeats < 1:
         parser.error("give a reference policy and at least one other, --episodes >= 1 and --repeats >= 1")
     try:
-        check_writable(args.out, "--out")  # before minutes of rollouts
+        check_output_path(args.out, "--out", "file")  # before minutes of rollouts
         result = measure(args.policies, args.episodes, args.seed, args.repeats)
     except UserError as exc:  # a missing run, seeds that overlap the data's: the message, not a traceback
         raise SystemExit(f"error: {exc}") from None
