@@ -28,7 +28,7 @@ def _citation_patterns() -> list[re.Pattern[str]]:
         return [t for alt in alternatives for t in expand(token[: match.start()] + alt + token[match.end() :])]
 
     patterns = []
-    for token in set(re.findall(r"[A-Za-z0-9_.{}<>\[\]*,-]+\.json", text)):
+    for token in set(re.findall(r"[A-Za-z0-9_.{}<>\[\]*,-]+\.(?:json|md|png)\b", text)):
         for name in expand(token):
             regex = re.escape(re.sub(r"<[^>]*>", "@", name).replace("*", "@")).replace("@", "[A-Za-z0-9_.-]*")
             regex = re.sub(r"\\\[([^\]]*)\\\]", lambda m: "(?:" + m.group(1).replace("\\-", "-") + ")?", regex)

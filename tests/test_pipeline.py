@@ -142,7 +142,8 @@ def test_eval_latency_benchmark_times_both_in_their_rollouts_and_writes_no_repor
     unwritable = subprocess.run(
         [sys.executable, *args[:-1], "stages"], cwd=workdir, capture_output=True, text=True, timeout=120
     )  # --out names a directory: refused before any rollout
-    assert unwritable.returncode != 0 and "cannot write" in unwritable.stderr and "Traceback" not in unwritable.stderr
+    assert unwritable.returncode != 0 and "--out stages: is a directory" in unwritable.stderr
+    assert "Traceback" not in unwritable.stderr
 
 
 def test_recorded_plan_inputs_feed_the_endpoint_term(
