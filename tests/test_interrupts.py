@@ -59,6 +59,9 @@ def _train_until_a_checkpoint(recipe: Path, run_dir: Path, *extra: str, after: i
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # A shell's background job inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler:
+        # give the child the default a terminal's Ctrl-C meets, whatever started the test run.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     store = CheckpointStore(run_dir / "checkpoints")
     deadline = time.monotonic() + 120
