@@ -153,6 +153,9 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
                 label=method,
             )
         ax.set(title=task, xlabel="demonstrations", ylabel="success", ylim=(-0.05, 1.05), xscale="log")
+        counts = sorted({r["demos"] for r in rows if r["task"] == task})
+        ax.set_xticks(counts, [str(c) for c in counts])  # the counts run, not powers of ten
+        ax.minorticks_off()
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
