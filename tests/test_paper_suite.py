@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from fodmp_cli.cli import main
 from fodmp_cli.recipe.loading import load_recipe
 
 SCRIPT = REPO / "benchmarks" / "paper_suite.py"
+FODMP = str(Path(sys.executable).with_name("fodmp"))
 sys.path.insert(0, str(SCRIPT.parent))
 import paper_suite  # noqa: E402
 
@@ -82,8 +82,8 @@ def test_the_data_efficiency_table_is_the_mean_and_spread_over_seeds(tmp_path: P
     assert (tmp_path / "efficiency.png").stat().st_size > 0
 
 
-def test_a_suite_validates_with_the_cli(capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_suite_validates_with_the_cli() -> None:
     """What the suite runs is what ``fodmp validate`` accepts (the same command line with validate for run)."""
     for argv in dry_run("--tasks", "catch", "--families", "prodmp", "dp", "bspline"):
-        assert main(["validate", *argv[2:]]) == 0, argv
-    capsys.readouterr()
+        done = subprocess.run([FODMP, "validate", *argv[2:]], capture_output=True, text=True)
+        assert done.returncode == 0, (argv, done.stderr)

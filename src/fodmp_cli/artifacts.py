@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 import platform
+import struct
 import subprocess
 import tempfile
 from collections.abc import Iterator, Mapping
@@ -98,7 +99,23 @@ def atomic_save_safetensors(
 
     # Serialized in memory, then written as any file: a full disk is an OSError naming the file (safetensors'
     # own writer reports it as a SafetensorError of its own).
-    atomic_write_bytes(path, save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, metadata=metadata))
+    data = save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, metadata=metadata)
+    atomic_write_bytes(path, canonical_safetensors_header(data))
+
+
+def canonical_safetensors_header(data: bytes) -> bytes:
+    """``data`` (a safetensors file) with its header's ``__metadata__`` keys in sorted order. safetensors writes the
+    metadata from a Rust HashMap, whose order changes from one save to the next, so two saves of the same tensors
+    and metadata could differ byte for byte, and a stage keyed by a file's digest (distill by its starting point)
+    would re-run. The header keeps its length (the padding absorbs any difference), so the data offsets hold."""
+    (length,) = struct.unpack_from("<Q", data)
+    header = json.loads(data[8 : 8 + length])
+    meta = header.pop("__metadata__", None)
+    ordered = ({"__metadata__": dict(sorted(meta.items()))} if meta else {}) | header
+    text = json.dumps(ordered, separators=(",", ":"), ensure_ascii=False).encode()
+    if len(text) > length:  # cannot happen for a header safetensors wrote; keep its bytes rather than break it
+        return data
+    return data[:8] + text.ljust(length, b" ") + data[8 + length :]
 
 
 def file_sha256(path: Path) -> str:
