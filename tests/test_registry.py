@@ -75,3 +75,57 @@ def test_cli_version() -> None:
     )
     assert result.returncode == 0
     assert result.stdout.startswith("fodmp ")
+
+
+@pytest.mark.parametrize("name", ["prodmp", "bspline", "chunk"])
+def test_a_declared_config_is_the_plugin_classes_own(name: str) -> None:
+    assert registry.load_config("decoder", name) is registry.load_decoder(name).Config
+
+
+def test_an_env_without_a_declared_config_uses_its_classes(fake_env_plugin: Path) -> None:
+    assert registry.load_config("env", "fake") is registry.load_env("fake").Config
+
+
+CONFIG_SOURCE = """
+from fodmp_cli.api import PluginConfig
+from fodmp_fake_plugin import FakeEnvPlugin
+
+
+class Other(PluginConfig):
+    pass
+
+
+class NotAConfig:
+    pass
+"""
+
+
+@pytest.mark.parametrize(
+    ("target", "message"),
+    [
+        (
+            "fodmp_fake_configs:Other",
+            r"declares fodmp_fake_configs:Other, which is not fodmp_fake_plugin:FakeEnvPlugin",
+        ),
+        ("fodmp_fake_configs:NotAConfig", r"is not a subclass of fodmp_cli\.api\.PluginConfig"),
+        ("fodmp_fake_configs:Missing", r"its config \(fodmp_fake_configs:Missing\) failed to import"),
+    ],
+)
+def test_a_declared_config_that_is_not_the_classes_is_refused(
+    fake_env_plugin: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, target: str, message: str
+) -> None:
+    from conftest import write_plugin_distribution
+
+    root = write_plugin_distribution(
+        tmp_path / "site3",
+        "fodmp-fake-configs",
+        "fodmp_fake_configs",
+        CONFIG_SOURCE,
+        {"fodmp.env_configs": {"fake": target}},
+    )
+    monkeypatch.syspath_prepend(str(root))
+    try:
+        with pytest.raises(registry.PluginError, match=message):
+            registry.load_env("fake")
+    finally:
+        sys.modules.pop("fodmp_fake_configs", None)

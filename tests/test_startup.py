@@ -14,6 +14,8 @@ import zarr
 
 import fodmp_cli.api
 
+ROOT = Path(__file__).resolve().parents[1]
+
 SCRIPT = """
 import json, sys
 from fodmp_cli.cli import main
@@ -59,6 +61,27 @@ def test_light_commands_import_no_torch(tmp_path: Path, argv: list[str]) -> None
 
 def test_dataset_info_imports_no_torch(tmp_path: Path) -> None:
     assert _run(tmp_path, "dataset", "info", str(_dp_store(tmp_path / "dp.zarr"))) == {"code": 0, "heavy": []}
+
+
+@pytest.mark.parametrize(
+    ("recipe", "decoder"),
+    [
+        ("pusht.yaml", "prodmp"),
+        ("pusht-dp.yaml", "chunk"),
+        ("catch.yaml", "bspline"),
+        ("metaworld-reach-small.yaml", "prodmp"),
+    ],
+)
+def test_validate_imports_no_torch(tmp_path: Path, recipe: str, decoder: str) -> None:
+    # the env plugin's own simulator is imported (its Config checks task names against it), torch never
+    result = _run(tmp_path, "validate", str(ROOT / "recipes" / recipe), "--set", f"decoder.name={decoder}")
+    assert result["code"] == 0 and "torch" not in result["heavy"], result
+
+
+def test_the_api_without_decoders_imports_no_torch() -> None:
+    code = "import sys; from fodmp_cli.api import EnvPlugin, EnvSpec, PluginConfig; print('torch' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    assert done.stdout.strip() == "False"
 
 
 def test_every_api_name_is_importable_and_listed() -> None:

@@ -3,36 +3,19 @@
 The parameters are the action sequence itself (``T`` steps of ``D`` values, time-major), so decoding is a
 reshape; velocities are finite differences at the control period, the first one taken from ``y0``.
 There are no boundary conditions: ``pos(t1)`` is whatever the network predicts.
+
+Both names load on first use: ``ChunkConfig`` without torch, ``ChunkDecoder`` with it (see fodmp_prodmp).
 """
 
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
 
-from fodmp_cli.api import Decoder, PluginConfig, TimeGrid
+from fodmp_cli.api import lazy_exports
 
+if TYPE_CHECKING:
+    from .config import ChunkConfig
+    from .decoder import ChunkDecoder
 
-class ChunkConfig(PluginConfig):
-    """The chunk decoder has no options of its own."""
-
-
-class ChunkDecoder(Decoder):
-    Config = ChunkConfig
-    has_boundary_conditions = False
-
-    @classmethod
-    def params_per_dof(cls, config: PluginConfig, grid: TimeGrid) -> int:
-        return grid.steps
-
-    def decode(self, params: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        self.check_inputs(params, y0, dy0)
-        pos = params.reshape(params.shape[0], self.grid.steps, self.dof)
-        previous = torch.cat([y0.unsqueeze(1).to(pos.dtype), pos[:, :-1]], dim=1)
-        vel = (pos - previous) / self.grid.dt
-        return pos, vel
-
-    def fit(self, pos: torch.Tensor, y0: torch.Tensor, dy0: torch.Tensor) -> torch.Tensor:
-        expected = [pos.shape[0], self.grid.steps, self.dof]
-        if list(pos.shape) != expected:
-            raise ValueError(f"pos must be {expected}, got {list(pos.shape)}")
-        return pos.reshape(pos.shape[0], -1).clone()
+__all__ = ["ChunkConfig", "ChunkDecoder"]
+__getattr__, __dir__ = lazy_exports(__name__, {"ChunkConfig": "config", "ChunkDecoder": "decoder"})

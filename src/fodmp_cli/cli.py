@@ -119,7 +119,7 @@ def validate_command(
     recipe: RecipeArg, overrides: SetFlag = None, overlays: OverlayFlag = None, as_json: JsonFlag = False
 ) -> None:
     """Load a recipe, merge --overlay files, apply --set overrides and print the fully resolved recipe."""
-    # Imported when the command runs: recipes validate plugin configs, whose classes import torch.
+    # Imported when the command runs: recipes validate plugin configs, which import an env plugin (a simulator).
     from fodmp_cli.recipe import load_recipe
 
     resolved = load_recipe(recipe, overrides or [], overlays or []).resolved()

@@ -2,22 +2,29 @@
 
 Core never imports a plugin by name: every decoder and env, built in or third party, is found in the
 entry-point groups ``fodmp.decoders`` and ``fodmp.envs``.
+
+A plugin may also declare its ``Config`` class alone, under the same name in ``fodmp.decoder_configs`` or
+``fodmp.env_configs``: :func:`load_config` then validates a recipe section without importing the plugin class
+(a decoder's imports torch, seconds of start-up for ``fodmp validate``). Declared or not, the plugin class's
+``Config`` is the truth: :func:`load` refuses a plugin whose declared config is another class.
 """
 
 from __future__ import annotations
 
 import difflib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import TYPE_CHECKING, Literal
 
 if TYPE_CHECKING:
-    from fodmp_cli.api import Decoder, EnvPlugin
+    from fodmp_cli.api import Decoder, EnvPlugin, PluginConfig
 
 DECODER_GROUP = "fodmp.decoders"
 ENV_GROUP = "fodmp.envs"
 PluginKind = Literal["decoder", "env"]
 _GROUPS: dict[PluginKind, str] = {"decoder": DECODER_GROUP, "env": ENV_GROUP}
+_CONFIG_GROUPS: dict[PluginKind, str] = {"decoder": "fodmp.decoder_configs", "env": "fodmp.env_configs"}
 #: the base class each kind of plugin subclasses, by its name in fodmp_cli.api
 _BASES: dict[PluginKind, str] = {"decoder": "Decoder", "env": "EnvPlugin"}
 
@@ -46,9 +53,9 @@ class PluginInfo:
         }
 
 
-def _entry_points(kind: PluginKind) -> dict[str, EntryPoint]:
+def _entry_points(kind: PluginKind, groups: Mapping[PluginKind, str] = _GROUPS) -> dict[str, EntryPoint]:
     found: dict[str, EntryPoint] = {}
-    for ep in entry_points(group=_GROUPS[kind]):
+    for ep in entry_points(group=groups[kind]):
         # Several installed copies can declare the same name (e.g. an editable install beside a stale
         # dist-info); the first one importlib.metadata reports wins, as it is the one on sys.path first.
         found.setdefault(ep.name, ep)
@@ -89,14 +96,41 @@ def load(kind: PluginKind, name: str) -> type:
         cls = ep.load()
     except Exception as exc:  # a broken third-party plugin must not take the CLI down with a traceback
         raise PluginError(f"{kind} plugin {name!r} ({ep.value}) failed to import: {exc}") from exc
-    # The api's contracts import torch: looked up only here, once a plugin is loaded (which has imported them itself),
+    # The api's decoder contract imports torch: looked up only here, once a plugin is loaded (which imported it itself),
     # so listing plugins or printing help never imports torch.
     from fodmp_cli import api
 
     base = getattr(api, _BASES[kind])
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise PluginError(f"{kind} plugin {name!r} ({ep.value}) is not a subclass of fodmp_cli.api.{base.__name__}")
+    declared = _entry_points(kind, _CONFIG_GROUPS).get(name)
+    if declared is not None and _load_declared_config(kind, name, declared) is not cls.Config:
+        raise PluginError(
+            f"{kind} plugin {name!r}: {_CONFIG_GROUPS[kind]} declares {declared.value}, which is not "
+            f"{ep.value}.Config ({cls.Config.__module__}:{cls.Config.__qualname__}); declare the class's own Config"
+        )
     return cls
+
+
+def _load_declared_config(kind: PluginKind, name: str, ep: EntryPoint) -> type[PluginConfig]:
+    try:
+        config = ep.load()
+    except Exception as exc:  # as in load(): a broken third-party plugin gets a message, not a traceback
+        raise PluginError(f"{kind} plugin {name!r}: its config ({ep.value}) failed to import: {exc}") from exc
+    from fodmp_cli.api import PluginConfig  # pydantic only (see load() on why it is looked up here)
+
+    if not (isinstance(config, type) and issubclass(config, PluginConfig)):
+        raise PluginError(f"{kind} plugin {name!r}: {ep.value} is not a subclass of fodmp_cli.api.PluginConfig")
+    return config
+
+
+def load_config(kind: PluginKind, name: str) -> type[PluginConfig]:
+    """The ``Config`` class of the plugin registered as ``name``: the one declared in the kind's config group when
+    there is one (importing no more than its module), else the plugin class's own (importing the plugin)."""
+    declared = _entry_points(kind, _CONFIG_GROUPS).get(name)
+    if declared is not None and name in _entry_points(kind):
+        return _load_declared_config(kind, name, declared)
+    return load(kind, name).Config
 
 
 def load_decoder(name: str) -> type[Decoder]:

@@ -13,27 +13,24 @@ Two kinds of plugin exist, each found through an entry-point group:
 :func:`check_decoder` and :func:`check_env_plugin` check a plugin against these contracts, as gymnasium's env
 checker does for envs; fodmp's own tests run them over every registered plugin.
 
-Every name loads on first use (PEP 562): the contracts import torch, which costs seconds, and the commands that
-never touch a plugin class (``fodmp --help``, ``plugins``, ``dataset info``) import this package without paying
-for it.
+Every name loads on first use (PEP 562, :func:`lazy_exports`): the decoder contract imports torch, which costs
+seconds, and the env contract and :class:`PluginConfig` do not, so ``fodmp --help``, ``plugins``, ``dataset info``,
+``validate`` and an env plugin's own import never pay for it. A decoder plugin whose ``Config`` lives in a module
+without torch can declare it in the entry-point group ``fodmp.decoder_configs`` (same name), so validating a recipe
+reads it without loading the decoder (see :mod:`fodmp_cli.registry`).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from fodmp_cli.api.lazy import lazy_exports
 
 if TYPE_CHECKING:
     from fodmp_cli.api.checks import ContractError, check_decoder, check_env_plugin
-    from fodmp_cli.api.contracts import (
-        ActionMapping,
-        Decoder,
-        EnvPlugin,
-        EnvSpec,
-        Expert,
-        PluginConfig,
-        StepRecord,
-        TimeGrid,
-    )
+    from fodmp_cli.api.config import PluginConfig
+    from fodmp_cli.api.decoders import Decoder, TimeGrid
+    from fodmp_cli.api.envs import ActionMapping, EnvPlugin, EnvSpec, Expert, StepRecord
     from fodmp_cli.api.linear import LinearBasisDecoder, LinearTrajectoryBasis
 
 __all__ = [
@@ -50,27 +47,17 @@ __all__ = [
     "TimeGrid",
     "check_decoder",
     "check_env_plugin",
+    "lazy_exports",
 ]
 
-_CONTRACTS = {"ActionMapping", "Decoder", "EnvPlugin", "EnvSpec", "Expert", "PluginConfig", "StepRecord", "TimeGrid"}
-_CHECKS = {"ContractError", "check_decoder", "check_env_plugin"}
-_LINEAR = {"LinearBasisDecoder", "LinearTrajectoryBasis"}
-
-
-def __getattr__(name: str) -> Any:
-    # Each submodule is imported on first use of one of its names (all three import torch; see above).
-    if name in _CONTRACTS:
-        from fodmp_cli.api import contracts as module  # torch, on first use
-    elif name in _CHECKS:
-        from fodmp_cli.api import checks as module  # torch, on first use
-    elif name in _LINEAR:
-        from fodmp_cli.api import linear as module  # torch, on first use
-    else:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(module, name)
-    globals()[name] = value  # later look-ups find it without this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__})
+# name -> the submodule defining it; decoders, linear and checks import torch, config and envs do not
+__getattr__, __dir__ = lazy_exports(
+    __name__,
+    {
+        "PluginConfig": "config",
+        **dict.fromkeys(["ActionMapping", "EnvPlugin", "EnvSpec", "Expert", "StepRecord"], "envs"),
+        **dict.fromkeys(["Decoder", "TimeGrid"], "decoders"),
+        **dict.fromkeys(["LinearBasisDecoder", "LinearTrajectoryBasis"], "linear"),
+        **dict.fromkeys(["ContractError", "check_decoder", "check_env_plugin"], "checks"),
+    },
+)

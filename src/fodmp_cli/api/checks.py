@@ -17,7 +17,9 @@ import numpy as np
 import torch
 from pydantic import ValidationError
 
-from fodmp_cli.api.contracts import Decoder, EnvPlugin, EnvSpec, PluginConfig, TimeGrid
+from fodmp_cli.api.config import PluginConfig
+from fodmp_cli.api.decoders import Decoder, TimeGrid
+from fodmp_cli.api.envs import EnvPlugin, EnvSpec
 
 __all__ = ["ContractError", "check_decoder", "check_env_plugin"]
 

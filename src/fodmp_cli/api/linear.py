@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import torch
 
-from fodmp_cli.api.contracts import Decoder, PluginConfig, TimeGrid
+from fodmp_cli.api.config import PluginConfig
+from fodmp_cli.api.decoders import Decoder, TimeGrid
 
 
 @dataclass(frozen=True)

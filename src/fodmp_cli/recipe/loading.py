@@ -266,14 +266,14 @@ def format_validation_error(exc: ValidationError, model: type[BaseModel], prefix
 def _resolve_plugin(recipe: Recipe, section: Literal["env", "decoder"], kind: registry.PluginKind) -> PluginConfig:
     plugin_section: PluginSection = getattr(recipe, section)
     try:
-        cls = registry.load(kind, plugin_section.name)
+        config = registry.load_config(kind, plugin_section.name)
     except registry.PluginError as exc:
         raise RecipeError("recipe", [f"{section}.name: {exc}"]) from None
     options = dict(plugin_section.model_extra or {})
     try:
-        return cls.Config.model_validate(options)
+        return config.model_validate(options)
     except ValidationError as exc:
-        raise RecipeError("recipe", format_validation_error(exc, cls.Config, prefix=[section])) from None
+        raise RecipeError("recipe", format_validation_error(exc, config, prefix=[section])) from None
 
 
 def resolve_recipe(data: Mapping[str, Any], source: str = "recipe") -> Recipe:
