@@ -90,3 +90,19 @@ def test_every_api_name_is_importable_and_listed() -> None:
     assert set(fodmp_cli.api.__all__) <= set(dir(fodmp_cli.api))
     with pytest.raises(AttributeError, match="no attribute 'Nope'"):
         _ = fodmp_cli.api.Nope
+
+
+def test_sizing_networks_on_the_meta_device_imports_no_sympy() -> None:
+    # every policy load sizes its networks on the meta device; a random fill there costs 2-3 s of sympy import
+    code = """
+import sys, torch
+from fodmp_cli.models.nets import NetShapes, build_network
+shapes = NetShapes(pred_steps=16, dof=2, obs_steps=2, obs_dim=20, num_params=22)
+with torch.device("meta"):
+    for kind in ("mlp", "transformer"):
+        net = build_network(kind, shapes, width=64, depth=2, heads=4, ff_mult=4, dropout=0.0, sigma_embedding=64)
+        assert next(net.parameters()).is_meta and net.sigma.freqs.is_meta
+print("sympy" in sys.modules)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    assert done.stdout.strip() == "False"

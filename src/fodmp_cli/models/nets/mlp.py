@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from fodmp_cli.models.nets.embedding import SigmaEmbedding
+from fodmp_cli.models.nets.init import normal_
 
 if TYPE_CHECKING:
     from fodmp_cli.models.nets import NetShapes
@@ -88,7 +89,7 @@ class ResidualMLP(nn.Module):
         self.out_norm = nn.LayerNorm(width)
         self.head = nn.Linear(width, shapes.num_params)
         nn.init.zeros_(self.head.bias)
-        nn.init.normal_(self.head.weight, std=0.02)
+        normal_(self.head.weight, std=0.02)
         self._film_cache: dict[tuple, PlanningWeights] = {}
 
     def _planning_modules(self) -> list[nn.Module]:

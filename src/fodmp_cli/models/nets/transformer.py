@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from fodmp_cli.models.nets.embedding import SigmaEmbedding
+from fodmp_cli.models.nets.init import constant_buffer, normal_
 
 if TYPE_CHECKING:
     from fodmp_cli.models.nets import NetShapes
@@ -41,15 +42,15 @@ class TrajectoryTransformer(nn.Module):
         self.decoder = nn.TransformerDecoder(layer, num_layers=depth)
         self.out_norm = nn.LayerNorm(width)
         self.head = nn.Linear(width, shapes.num_params, bias=False)
-        mask = torch.triu(torch.full((shapes.pred_steps, shapes.pred_steps), float("-inf")), diagonal=1)
-        self.register_buffer("causal_mask", mask, persistent=False)
+        mask = torch.triu(torch.full((shapes.pred_steps, shapes.pred_steps), float("-inf"), device="cpu"), diagonal=1)
+        self.register_buffer("causal_mask", constant_buffer(mask), persistent=False)
         self.apply(self._init)
 
     @staticmethod
     def _init(module: nn.Module) -> None:
         # MPD initialises linear layers with std 0.02 (GPT-style).
         if isinstance(module, nn.Linear):
-            nn.init.normal_(module.weight, std=0.02)
+            normal_(module.weight, std=0.02)
             if module.bias is not None:
                 nn.init.zeros_(module.bias)
 
