@@ -148,3 +148,18 @@ def test_a_plugin_whose_config_takes_anything_fails() -> None:
 
     with pytest.raises(ContractError, match="config refuses unknown keys"):
         check_decoder(Lax)
+
+
+def test_the_old_contracts_module_still_serves_its_names_and_warns() -> None:
+    import importlib
+    import sys
+
+    import fodmp_cli.api
+
+    sys.modules.pop("fodmp_cli.api.contracts", None)
+    with pytest.warns(DeprecationWarning, match="import the same names from fodmp_cli.api"):
+        contracts = importlib.import_module("fodmp_cli.api.contracts")
+    for name in contracts.__all__:
+        assert getattr(contracts, name) is getattr(fodmp_cli.api, name)
+    with pytest.raises(AttributeError, match="no attribute 'Nope'"):
+        _ = contracts.Nope

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -86,11 +87,7 @@ def test_an_env_without_a_declared_config_uses_its_classes(fake_env_plugin: Path
     assert registry.load_config("env", "fake") is registry.load_env("fake").Config
 
 
-CONFIG_SOURCE = """
-from fodmp_cli.api import PluginConfig
-from fodmp_fake_plugin import FakeEnvPlugin
-
-
+CONFIGURED_SOURCE = """
 class Other(PluginConfig):
     pass
 
@@ -100,32 +97,68 @@ class NotAConfig:
 """
 
 
+def _configured(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, target: str) -> None:
+    """A distribution registering env ``configured`` and declaring ``target`` as its config."""
+    from conftest import FAKE_ENV_SOURCE, write_plugin_distribution
+
+    root = write_plugin_distribution(
+        tmp_path / "site3",
+        "fodmp-configured",
+        "fodmp_configured",
+        FAKE_ENV_SOURCE + CONFIGURED_SOURCE,
+        {
+            "fodmp.envs": {"configured": "fodmp_configured:FakeEnvPlugin"},
+            "fodmp.env_configs": {"configured": target},
+        },
+    )
+    monkeypatch.syspath_prepend(str(root))
+
+
+@pytest.fixture
+def forget_configured() -> Iterator[None]:
+    yield
+    sys.modules.pop("fodmp_configured", None)
+
+
+def test_a_declared_config_is_used_without_the_plugin(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, forget_configured: None
+) -> None:
+    _configured(tmp_path, monkeypatch, "fodmp_configured:FakeConfig")
+    config = registry.load_config("env", "configured")
+    assert config.__name__ == "FakeConfig" and config is registry.load_env("configured").Config
+
+
 @pytest.mark.parametrize(
     ("target", "message"),
     [
-        (
-            "fodmp_fake_configs:Other",
-            r"declares fodmp_fake_configs:Other, which is not fodmp_fake_plugin:FakeEnvPlugin",
-        ),
-        ("fodmp_fake_configs:NotAConfig", r"is not a subclass of fodmp_cli\.api\.PluginConfig"),
-        ("fodmp_fake_configs:Missing", r"its config \(fodmp_fake_configs:Missing\) failed to import"),
+        ("fodmp_configured:Other", r"declares fodmp_configured:Other, which is not fodmp_configured:FakeEnvPlugin"),
+        ("fodmp_configured:NotAConfig", r"is not a subclass of fodmp_cli\.api\.PluginConfig"),
+        ("fodmp_configured:Missing", r"its config \(fodmp_configured:Missing\) failed to import"),
     ],
 )
 def test_a_declared_config_that_is_not_the_classes_is_refused(
-    fake_env_plugin: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, target: str, message: str
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, forget_configured: None, target: str, message: str
+) -> None:
+    _configured(tmp_path, monkeypatch, target)
+    with pytest.raises(registry.PluginError, match=message):
+        registry.load_env("configured")
+    if not target.endswith(":Other"):  # a wrong class passes validate at worst; a broken one fails it too
+        with pytest.raises(registry.PluginError, match=message):
+            registry.load_config("env", "configured")
+
+
+def test_a_config_declared_by_another_distribution_is_ignored(
+    fake_env_plugin: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from conftest import write_plugin_distribution
 
     root = write_plugin_distribution(
-        tmp_path / "site3",
-        "fodmp-fake-configs",
-        "fodmp_fake_configs",
-        CONFIG_SOURCE,
-        {"fodmp.env_configs": {"fake": target}},
+        tmp_path / "site4",
+        "fodmp-squatter",
+        "fodmp_squatter",
+        "from fodmp_cli.api import PluginConfig\n\nclass Squat(PluginConfig):\n    pass\n",
+        {"fodmp.env_configs": {"fake": "fodmp_squatter:Squat"}},
     )
     monkeypatch.syspath_prepend(str(root))
-    try:
-        with pytest.raises(registry.PluginError, match=message):
-            registry.load_env("fake")
-    finally:
-        sys.modules.pop("fodmp_fake_configs", None)
+    assert registry.load_config("env", "fake") is registry.load_env("fake").Config
+    assert "fodmp_squatter" not in sys.modules

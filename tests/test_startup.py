@@ -102,6 +102,7 @@ with torch.device("meta"):
     for kind in ("mlp", "transformer"):
         net = build_network(kind, shapes, width=64, depth=2, heads=4, ff_mult=4, dropout=0.0, sigma_embedding=64)
         assert next(net.parameters()).is_meta and net.sigma.freqs.is_meta
+        assert kind == "mlp" or net.causal_mask.is_meta
 print("sympy" in sys.modules)
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)

@@ -4,9 +4,11 @@ Core never imports a plugin by name: every decoder and env, built in or third pa
 entry-point groups ``fodmp.decoders`` and ``fodmp.envs``.
 
 A plugin may also declare its ``Config`` class alone, under the same name in ``fodmp.decoder_configs`` or
-``fodmp.env_configs``: :func:`load_config` then validates a recipe section without importing the plugin class
-(a decoder's imports torch, seconds of start-up for ``fodmp validate``). Declared or not, the plugin class's
-``Config`` is the truth: :func:`load` refuses a plugin whose declared config is another class.
+``fodmp.env_configs``, in a module that does not import torch: :func:`load_config` then validates a recipe section
+without importing the plugin class (a decoder's imports torch, seconds of start-up for ``fodmp validate``). Only a
+declaration from the plugin's own distribution counts. Declared or not, the plugin class's ``Config`` is the truth:
+:func:`load` refuses a plugin whose declared config is another class, so a wrong declaration passes ``validate`` at
+worst and is refused by the first command that loads the plugin.
 """
 
 from __future__ import annotations
@@ -103,13 +105,25 @@ def load(kind: PluginKind, name: str) -> type:
     base = getattr(api, _BASES[kind])
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise PluginError(f"{kind} plugin {name!r} ({ep.value}) is not a subclass of fodmp_cli.api.{base.__name__}")
-    declared = _entry_points(kind, _CONFIG_GROUPS).get(name)
+    declared = _declared_config(kind, name)
     if declared is not None and _load_declared_config(kind, name, declared) is not cls.Config:
         raise PluginError(
             f"{kind} plugin {name!r}: {_CONFIG_GROUPS[kind]} declares {declared.value}, which is not "
             f"{ep.value}.Config ({cls.Config.__module__}:{cls.Config.__qualname__}); declare the class's own Config"
         )
     return cls
+
+
+def _declared_config(kind: PluginKind, name: str) -> EntryPoint | None:
+    """The config entry point declared for plugin ``name`` by the plugin's own distribution, if any."""
+    declared = _entry_points(kind, _CONFIG_GROUPS).get(name)
+    plugin = _entry_points(kind).get(name)
+    if declared is None or plugin is None:
+        return None
+    same = (declared.dist.metadata["Name"] if declared.dist else None) == (
+        plugin.dist.metadata["Name"] if plugin.dist else None
+    )
+    return declared if same else None
 
 
 def _load_declared_config(kind: PluginKind, name: str, ep: EntryPoint) -> type[PluginConfig]:
@@ -126,11 +140,10 @@ def _load_declared_config(kind: PluginKind, name: str, ep: EntryPoint) -> type[P
 
 def load_config(kind: PluginKind, name: str) -> type[PluginConfig]:
     """The ``Config`` class of the plugin registered as ``name``: the one declared in the kind's config group when
-    there is one (importing no more than its module), else the plugin class's own (importing the plugin)."""
-    declared = _entry_points(kind, _CONFIG_GROUPS).get(name)
-    if declared is not None and name in _entry_points(kind):
-        return _load_declared_config(kind, name, declared)
-    return load(kind, name).Config
+    the plugin's own distribution declares it (importing no more than its module), else the plugin class's own
+    (importing the plugin). A config declared by another distribution than the plugin's is not trusted with it."""
+    declared = _declared_config(kind, name)
+    return load(kind, name).Config if declared is None else _load_declared_config(kind, name, declared)
 
 
 def load_decoder(name: str) -> type[Decoder]:
