@@ -109,6 +109,8 @@ def test_stages_one_by_one(workdir: Path, monkeypatch: pytest.MonkeyPatch, capsy
     text_out = ["eval", "stages/teacher", "--episodes", "1", "--act-steps", "2", "--quiet"]
     assert main(text_out) == 0
     assert "(10 network calls, fused planner, 2 steps of each plan executed)" in capsys.readouterr().out
+    assert main(["eval", "stages/student", "--episodes", "1", "--act-steps", "1", "--quiet"]) == 0
+    assert "over 1 episode, " in (out := capsys.readouterr().out) and "(1 network call, fused planner, 1 step of" in out
     assert main(["eval", "stages/teacher", "--episodes", "1", "--act-steps", "17", "--quiet"]) == 2
     assert "a plan of this policy has 16 steps, so execute 1 to 16" in capsys.readouterr().err
 

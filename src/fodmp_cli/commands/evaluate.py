@@ -9,6 +9,7 @@ import typer
 
 from fodmp_cli.commands.options import JsonFlag, QuietFlag
 from fodmp_cli.commands.output import emit
+from fodmp_cli.text import plural
 
 
 def eval_command(
@@ -115,14 +116,16 @@ def eval_command(
         ""
         if simulated["model"] == "0"
         else f"; simulated latency {simulated['model']}{' with real-time chunking' if simulated['rtc'] else ''}, "
-        f"{simulated['late_plans']} of {simulated['plans']} plans late, {simulated['held_ticks']} held ticks"
+        f"{simulated['late_plans']} of {plural(simulated['plans'], 'plan')} late, "
+        f"{plural(simulated['held_ticks'], 'held tick')}"
     )
     text = (
         f"{report['method']} on {report['env']}: success {report['success_rate']:.1%} "
-        f"(95% CI {report['success_ci95'][0]:.1%}-{report['success_ci95'][1]:.1%}) over {report['episodes']} episodes, "
+        f"(95% CI {report['success_ci95'][0]:.1%}-{report['success_ci95'][1]:.1%}) "
+        f"over {plural(report['episodes'], 'episode')}, "
         f"mean score {report['mean_score']:.3f}, plan latency p50 {lat['p50']:.2f} ms / p99 {lat['p99']:.2f} ms "
-        f"({report['network_calls_per_plan']} network calls, {lat['planner']} planner, {report['act_steps']} steps of "
-        f"each plan executed{in_time})"
+        f"({plural(report['network_calls_per_plan'], 'network call')}, {lat['planner']} planner, "
+        f"{plural(report['act_steps'], 'step')} of each plan executed{in_time})"
     )
     emit(report, as_json, text)
 
