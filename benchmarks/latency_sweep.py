@@ -23,7 +23,7 @@ from typing import Any
 
 from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.errors import UserError
-from fodmp_cli.latency import LatencyModel
+from fodmp_cli.latency import LatencyModel, parse_lead_ticks
 from fodmp_cli.reports import override_report_name
 from fodmp_cli.runtime.policy_file import read_policy_metadata, resolve_policy_path
 from fodmp_cli.stages.evaluate import evaluate
@@ -33,7 +33,7 @@ PAPER_MS = {"dp": 120.0, "manicm": 16.0, "mpd": 169.0, "fodmp": 17.0}
 SWEEP = ["0", "20ms", "40ms", "80ms", "120ms", "170ms"]
 
 
-def _cached(path: Path, policy: Path, seeds: list[int], model: str, rtc: bool) -> dict[str, Any] | None:
+def _cached(path: Path, policy: Path, seeds: list[int], model: str, rtc: bool, lead: str) -> dict[str, Any] | None:
     try:
         report = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -42,6 +42,7 @@ def _cached(path: Path, policy: Path, seeds: list[int], model: str, rtc: bool) -
         report.get("model_sha256") == file_sha256(policy)
         and report.get("seeds") == seeds
         and report.get("simulated_latency", {}).get("rtc") == rtc
+        and str(report.get("simulated_latency", {}).get("lead_setting", "auto")) == lead
         and (model == "measured" or report.get("simulated_latency", {}).get("model") == model)
     )
     return report if same else None
@@ -53,8 +54,10 @@ def one(run: Path, latency: str, rtc: bool, args: argparse.Namespace) -> dict[st
     seeds = [args.seed + i for i in range(args.episodes)]
     model = LatencyModel.parse(latency)
     name = override_report_name(None, None, model.file_tag(), rtc)
+    if args.lead_ticks != "auto":  # beside the default rule's reports, never over them
+        name = name.replace(".json", f"-lead{args.lead_ticks}.json")
     path = (run if run.is_dir() else run.parent) / name
-    report = _cached(path, policy, seeds, model.describe(), rtc) if model.kind != "scaled" else None
+    report = _cached(path, policy, seeds, model.describe(), rtc, args.lead_ticks) if model.kind != "scaled" else None
     if report is None:
         report = evaluate(
             run,
@@ -64,6 +67,7 @@ def one(run: Path, latency: str, rtc: bool, args: argparse.Namespace) -> dict[st
             out=path,
             quiet=args.quiet,
             latency=latency,
+            lead=args.lead_ticks if args.lead_ticks == "auto" else int(args.lead_ticks),
             rtc=rtc,
         )
     simulated = report["simulated_latency"]
@@ -157,9 +161,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1_000_000)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/latency-sweep.json"))
+    parser.add_argument(
+        "--lead-ticks",
+        default="auto",
+        help="how many ticks ahead of its start each plan is requested (fodmp eval --lead-ticks; default auto)",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
     try:
+        parse_lead_ticks(args.lead_ticks)
         for latency in args.latencies:
             LatencyModel.parse(latency)  # refused before any rollout
         subjects = [(run, False) for run in args.policies] + [(run, True) for run in args.rtc]
@@ -178,7 +188,13 @@ def main() -> None:
         ]
         for setting, latency in settings:
             rows.append({**one(run, latency, rtc, args), "setting": setting})
-    result = {"rows": rows, "episodes": args.episodes, "seed": args.seed, "seconds": time.time() - started}
+    result = {
+        "rows": rows,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "lead_ticks": args.lead_ticks,
+        "seconds": time.time() - started,
+    }
     atomic_write_json(args.out, result)
     args.out.with_suffix(".md").write_text(markdown(rows) + "\n")
     figure = plot(rows, args.out)

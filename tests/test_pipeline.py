@@ -567,3 +567,30 @@ def test_stage_errors_exit_2(
     suite = str(REPO / "recipes" / "metaworld-easy.yaml")
     assert main(["train-teacher", suite, "--quiet"]) == 2
     assert "suite" in capsys.readouterr().err
+
+
+def test_latency_sweep_runs_each_setting_once_and_keeps_other_lead_rules_apart(workdir: Path) -> None:
+    """benchmarks/latency_sweep.py: one report per setting beside the run, reused on a second call, and a --lead-ticks
+    sweep written beside the default rule's reports rather than over them."""
+    script = REPO / "benchmarks" / "latency_sweep.py"
+    base = [str(script), "stages/student", "--episodes", "1", "--no-measured", "--no-paper", "--latencies", "40ms"]
+
+    def sweep(*extra: str) -> dict:
+        out = workdir / "sweep.json"
+        done = subprocess.run(
+            [sys.executable, *base, *extra, "--out", str(out)], cwd=workdir, capture_output=True, text=True, timeout=300
+        )
+        assert done.returncode == 0, done.stderr
+        return json.loads(out.read_text())
+
+    default = sweep()
+    report = workdir / "stages/student/eval-lat40ms.json"
+    assert default["rows"][0]["report"] == "stages/student/eval-lat40ms.json" and default["lead_ticks"] == "auto"
+    written = report.stat().st_mtime_ns
+    assert sweep()["rows"][0]["report"].endswith("eval-lat40ms.json") and report.stat().st_mtime_ns == written
+    lead0 = sweep("--lead-ticks", "0")
+    assert lead0["rows"][0]["report"] == "stages/student/eval-lat40ms-lead0.json"
+    assert json.loads((workdir / lead0["rows"][0]["report"]).read_text())["simulated_latency"]["lead_setting"] == 0
+    assert report.stat().st_mtime_ns == written
+    bad = subprocess.run([sys.executable, *base, "--lead-ticks", "soon"], cwd=workdir, capture_output=True, text=True)
+    assert bad.returncode == 2 and "expected a number of ticks (>= 0) or auto" in bad.stderr
