@@ -162,6 +162,12 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/latency-sweep.json"))
     parser.add_argument(
+        "--rtc-latencies",
+        nargs="+",
+        help="the sweep for the --rtc runs (default: --latencies); guided inpainting makes each plan several times "
+        "dearer, and fixed latencies that round to the same tick count give identical results",
+    )
+    parser.add_argument(
         "--lead-ticks",
         default="auto",
         help="how many ticks ahead of its start each plan is requested (fodmp eval --lead-ticks; default auto)",
@@ -170,7 +176,7 @@ def main() -> None:
     args = parser.parse_args()
     try:
         parse_lead_ticks(args.lead_ticks)
-        for latency in args.latencies:
+        for latency in [*args.latencies, *(args.rtc_latencies or [])]:
             LatencyModel.parse(latency)  # refused before any rollout
         subjects = [(run, False) for run in args.policies] + [(run, True) for run in args.rtc]
         methods = {run: read_policy_metadata(resolve_policy_path(run))["method"] for run, _ in subjects}
@@ -183,7 +189,7 @@ def main() -> None:
             settings.append(("paper", f"{PAPER_MS[methods[run]]:g}ms"))
         settings += [
             ("sweep", latency)
-            for latency in args.latencies
+            for latency in (args.rtc_latencies or args.latencies if rtc else args.latencies)
             if not (rtc and LatencyModel.parse(latency).kind == "lockstep")
         ]
         for setting, latency in settings:
