@@ -33,7 +33,9 @@ PAPER_MS = {"dp": 120.0, "manicm": 16.0, "mpd": 169.0, "fodmp": 17.0}
 SWEEP = ["0", "20ms", "40ms", "80ms", "120ms", "170ms"]
 
 
-def _cached(path: Path, policy: Path, seeds: list[int], model: str, rtc: bool, lead: str) -> dict[str, Any] | None:
+def _cached(
+    path: Path, policy: Path, seeds: list[int], model: str, rtc: bool, lead: int | str
+) -> dict[str, Any] | None:
     try:
         report = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -42,7 +44,7 @@ def _cached(path: Path, policy: Path, seeds: list[int], model: str, rtc: bool, l
         report.get("model_sha256") == file_sha256(policy)
         and report.get("seeds") == seeds
         and report.get("simulated_latency", {}).get("rtc") == rtc
-        and str(report.get("simulated_latency", {}).get("lead_setting", "auto")) == lead
+        and report.get("simulated_latency", {}).get("lead_setting", "auto") == lead
         and (model == "measured" or report.get("simulated_latency", {}).get("model") == model)
     )
     return report if same else None
@@ -54,10 +56,10 @@ def one(run: Path, latency: str, rtc: bool, args: argparse.Namespace) -> dict[st
     seeds = [args.seed + i for i in range(args.episodes)]
     model = LatencyModel.parse(latency)
     name = override_report_name(None, None, model.file_tag(), rtc)
-    if args.lead_ticks != "auto":  # beside the default rule's reports, never over them
-        name = name.replace(".json", f"-lead{args.lead_ticks}.json")
+    if args.lead != "auto":  # beside the default rule's reports, never over them
+        name = name.replace(".json", f"-lead{args.lead}.json")
     path = (run if run.is_dir() else run.parent) / name
-    report = _cached(path, policy, seeds, model.describe(), rtc, args.lead_ticks) if model.kind != "scaled" else None
+    report = _cached(path, policy, seeds, model.describe(), rtc, args.lead) if model.kind != "scaled" else None
     if report is None:
         report = evaluate(
             run,
@@ -67,7 +69,7 @@ def one(run: Path, latency: str, rtc: bool, args: argparse.Namespace) -> dict[st
             out=path,
             quiet=args.quiet,
             latency=latency,
-            lead=args.lead_ticks if args.lead_ticks == "auto" else int(args.lead_ticks),
+            lead=args.lead,
             rtc=rtc,
         )
     simulated = report["simulated_latency"]
@@ -175,7 +177,7 @@ def main() -> None:
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
     try:
-        parse_lead_ticks(args.lead_ticks)
+        args.lead = parse_lead_ticks(args.lead_ticks)  # "auto" or a tick count, as eval takes it
         for latency in [*args.latencies, *(args.rtc_latencies or [])]:
             LatencyModel.parse(latency)  # refused before any rollout
         subjects = [(run, False) for run in args.policies] + [(run, True) for run in args.rtc]
@@ -198,7 +200,7 @@ def main() -> None:
         "rows": rows,
         "episodes": args.episodes,
         "seed": args.seed,
-        "lead_ticks": args.lead_ticks,
+        "lead_ticks": args.lead,
         "seconds": time.time() - started,
     }
     atomic_write_json(args.out, result)

@@ -64,6 +64,11 @@ def _entry_points(kind: PluginKind, groups: Mapping[PluginKind, str] = _GROUPS) 
     return found
 
 
+def _distribution(ep: EntryPoint) -> str | None:
+    """The name of the distribution declaring ``ep`` (None for one found without distribution metadata)."""
+    return ep.dist.metadata["Name"] if ep.dist is not None else None
+
+
 def available(kind: PluginKind) -> list[PluginInfo]:
     infos = []
     for name, ep in sorted(_entry_points(kind).items()):
@@ -74,7 +79,7 @@ def available(kind: PluginKind) -> list[PluginInfo]:
                 name=name,
                 target=ep.value,
                 module=ep.module,
-                distribution=dist.metadata["Name"] if dist is not None else None,
+                distribution=_distribution(ep),
                 version=dist.version if dist is not None else None,
             )
         )
@@ -118,12 +123,9 @@ def _declared_config(kind: PluginKind, name: str) -> EntryPoint | None:
     """The config entry point declared for plugin ``name`` by the plugin's own distribution, if any."""
     declared = _entry_points(kind, _CONFIG_GROUPS).get(name)
     plugin = _entry_points(kind).get(name)
-    if declared is None or plugin is None:
+    if declared is None or plugin is None or _distribution(declared) != _distribution(plugin):
         return None
-    same = (declared.dist.metadata["Name"] if declared.dist else None) == (
-        plugin.dist.metadata["Name"] if plugin.dist else None
-    )
-    return declared if same else None
+    return declared
 
 
 def _load_declared_config(kind: PluginKind, name: str, ep: EntryPoint) -> type[PluginConfig]:
