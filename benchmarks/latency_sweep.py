@@ -23,7 +23,7 @@ from typing import Any
 
 from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.errors import UserError
-from fodmp_cli.latency import LatencyModel, parse_lead_ticks
+from fodmp_cli.latency import LatencyModel, lead_file_suffix, parse_lead_state, parse_lead_ticks
 from fodmp_cli.reports import override_report_name
 from fodmp_cli.runtime.policy_file import read_policy_metadata, resolve_policy_path
 from fodmp_cli.stages.evaluate import evaluate
@@ -34,7 +34,7 @@ SWEEP = ["0", "20ms", "40ms", "80ms", "120ms", "170ms"]
 
 
 def _cached(
-    path: Path, policy: Path, seeds: list[int], model: str, rtc: bool, lead: int | str
+    path: Path, policy: Path, seeds: list[int], model: str, rtc: bool, lead: int | str, lead_state: str
 ) -> dict[str, Any] | None:
     try:
         report = json.loads(path.read_text())
@@ -45,6 +45,9 @@ def _cached(
         and report.get("seeds") == seeds
         and report.get("simulated_latency", {}).get("rtc") == rtc
         and report.get("simulated_latency", {}).get("lead_setting", "auto") == lead
+        # reports from before the lead state was recorded were made under "predicted"; with no lead (lead 0, or
+        # real-time chunking, which requests each chunk when due) every state rule executes the same
+        and (lead == 0 or rtc or report.get("simulated_latency", {}).get("lead_state", "predicted") == lead_state)
         and (model == "measured" or report.get("simulated_latency", {}).get("model") == model)
     )
     return report if same else None
@@ -56,10 +59,11 @@ def one(run: Path, latency: str, rtc: bool, args: argparse.Namespace) -> dict[st
     seeds = [args.seed + i for i in range(args.episodes)]
     model = LatencyModel.parse(latency)
     name = override_report_name(None, None, model.file_tag(), rtc)
-    if args.lead != "auto":  # beside the default rule's reports, never over them
-        name = name.replace(".json", f"-lead{args.lead}.json")
+    if model.kind != "lockstep":  # another lead rule's reports sit beside the default rule's (eval's names)
+        name = name.removesuffix(".json") + lead_file_suffix(args.lead, args.lead_state, rtc) + ".json"
     path = (run if run.is_dir() else run.parent) / name
-    report = _cached(path, policy, seeds, model.describe(), rtc, args.lead) if model.kind != "scaled" else None
+    cached = model.kind != "scaled"
+    report = _cached(path, policy, seeds, model.describe(), rtc, args.lead, args.lead_state) if cached else None
     if report is None:
         report = evaluate(
             run,
@@ -70,6 +74,7 @@ def one(run: Path, latency: str, rtc: bool, args: argparse.Namespace) -> dict[st
             quiet=args.quiet,
             latency=latency,
             lead=args.lead,
+            lead_state=args.lead_state,
             rtc=rtc,
         )
     simulated = report["simulated_latency"]
@@ -172,12 +177,18 @@ def main() -> None:
     parser.add_argument(
         "--lead-ticks",
         default="auto",
-        help="how many ticks ahead of its start each plan is requested (fodmp eval --lead-ticks; default auto)",
+        help="how many ticks before its takeover each plan is requested (fodmp eval --lead-ticks; default auto)",
+    )
+    parser.add_argument(
+        "--lead-state",
+        default="current",
+        help="what a plan requested ahead is made from: current or predicted (fodmp eval --lead-state)",
     )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
     try:
         args.lead = parse_lead_ticks(args.lead_ticks)  # "auto" or a tick count, as eval takes it
+        args.lead_state = parse_lead_state(args.lead_state)
         for latency in [*args.latencies, *(args.rtc_latencies or [])]:
             LatencyModel.parse(latency)  # refused before any rollout
         subjects = [(run, False) for run in args.policies] + [(run, True) for run in args.rtc]
@@ -201,6 +212,7 @@ def main() -> None:
         "episodes": args.episodes,
         "seed": args.seed,
         "lead_ticks": args.lead,
+        "lead_state": args.lead_state,
         "seconds": time.time() - started,
     }
     atomic_write_json(args.out, result)

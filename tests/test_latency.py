@@ -84,10 +84,17 @@ class LinePlugin:
         return None
 
 
-def episode(policy: CountingPolicy, latency: str, lead: int | str = "auto", steps: int = 16, rtc: bool = False):
+def episode(
+    policy: CountingPolicy,
+    latency: str,
+    lead: int | str = "auto",
+    steps: int = 16,
+    rtc: bool = False,
+    lead_state: str = "current",
+):
     model = LatencyModel.parse(latency)
     ticks = lead_ticks(parse_lead_ticks(lead), model.delay_s(policy.compute_ms), DT)
-    executor = PlanExecutor(LinePlugin(), 1, policy.act_steps, policy.pred_steps, DT, "commanded")
+    executor = PlanExecutor(LinePlugin(), 1, policy.act_steps, policy.pred_steps, DT, "commanded", lead_state)
     if rtc:
         source: InProcessPlanSource = RealTimeChunkingSource(policy, model, frozen_ticks=ticks)  # type: ignore[arg-type]
     else:
@@ -145,11 +152,46 @@ def test_lockstep_executes_each_plan_from_its_first_point() -> None:
     assert trace.sources[:9] == [(1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 1), (2, 2), (2, 3), (3, 0)]
 
 
-def test_a_plan_requested_ahead_of_its_latency_takes_over_on_time_from_the_predicted_state() -> None:
-    """250 ms at 100 ms ticks: requested 3 ticks ahead (auto), ready at ceil(t + 2.5) = its start; the robot holds
-    until the first plan arrives, then every plan takes over at its first point where the last ran its 4 steps."""
+def test_a_plan_requested_ahead_of_its_latency_takes_over_on_time_at_its_point_lead() -> None:
+    """The default rule, 250 ms at 100 ms ticks: each plan is requested 3 ticks (auto) before the plan in force has
+    run its 4 steps, from the state at the request, and takes over on time at its point 3, the time since its
+    request; the robot holds until the first plan arrives."""
     policy = CountingPolicy()
     result, trace, lead = episode(policy, "250ms")
+    assert lead == 3 and result["delay_ms"][0] == 250.0
+    assert trace.sources[:3] == [None, None, None]  # the first plan is computing; nothing to execute yet
+    assert trace.sources[3:12] == [(1, 3), (1, 4), (1, 5), (1, 6), (2, 3), (2, 4), (2, 5), (2, 6), (3, 3)]
+    assert result["held_ticks"] == 3 and result["late_plans"] == 0 and trace.seams == [3, 7, 11, 15]
+    # Plan 2 was requested at tick 4, when tick 3 had commanded plan 1's point 3: its y0 is that, the current state.
+    assert policy.requests[1]["y0"][0] == 104.0 and policy.requests[2]["y0"][0] == 204.0
+
+
+def test_with_a_fixed_latency_the_default_rule_executes_what_a_request_when_due_executes() -> None:
+    """Requested ``lead`` ticks early from the current state, or when due with no lead: the same plans from the
+    same states entered at the same points; only the bookkeeping differs (on time against late)."""
+    for latency in ("40ms", "250ms", "360ms"):
+        ahead, ahead_trace, _ = episode(CountingPolicy(pred=10), latency, steps=30)
+        due, due_trace, _ = episode(CountingPolicy(pred=10), latency, lead=0, steps=30)
+        assert ahead_trace.sources == due_trace.sources and ahead_trace.commanded == due_trace.commanded
+        assert ahead["late_plans"] == 0 and due["late_plans"] == due["plans_used"]
+
+
+def test_a_reply_earlier_than_the_lead_waits_for_the_old_plans_steps() -> None:
+    """Lead 3 for a 150 ms plan (ready after 2 ticks): it waits a tick, the plan in force running its 4 steps, and
+    is entered at its point 3 whatever the delay was; under "predicted" it would enter at its point 0."""
+    result, trace, lead = episode(CountingPolicy(compute_ms=150.0), "150ms", lead=3)
+    assert lead == 3 and result["late_plans"] == 0
+    assert trace.sources[3:9] == [(1, 3), (1, 4), (1, 5), (1, 6), (2, 3), (2, 4)]
+    _, predicted, _ = episode(CountingPolicy(compute_ms=150.0), "150ms", lead=3, lead_state="predicted")
+    assert predicted.sources[3:9] == [(1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 1)]
+
+
+def test_the_predicted_rule_takes_over_on_time_from_the_predicted_state() -> None:
+    """250 ms at 100 ms ticks under --lead-state predicted: requested 3 ticks ahead (auto) for a plan starting at
+    its takeover, ready at ceil(t + 2.5) = its start; every plan takes over at its first point where the last ran its
+    4 steps, from the state predicted for then."""
+    policy = CountingPolicy()
+    result, trace, lead = episode(policy, "250ms", lead_state="predicted")
     assert lead == 3 and result["delay_ms"][0] == 250.0
     assert trace.sources[:3] == [None, None, None]  # the first plan is computing; nothing to execute yet
     assert trace.sources[3:12] == [(1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 1), (2, 2), (2, 3), (3, 0)]
@@ -174,7 +216,7 @@ def test_a_plan_that_arrives_after_its_horizon_is_discarded_and_the_robot_holds(
 def test_measured_latency_is_each_plans_own_compute_time() -> None:
     result, trace, lead = episode(CountingPolicy(compute_ms=150.0), "measured")
     assert lead == 2 and set(result["delay_ms"]) == {150.0}
-    assert trace.sources[2:6] == [(1, 0), (1, 1), (1, 2), (1, 3)]
+    assert trace.sources[2:6] == [(1, 2), (1, 3), (1, 4), (1, 5)]
 
 
 def test_real_time_chunking_freezes_the_steps_that_execute_during_the_delay() -> None:
@@ -244,6 +286,7 @@ def test_the_report_name_says_the_latency(student: Path, tmp_path: Path) -> None
         (["--latency", "-3ms"], "must be a finite, positive number"),
         (["--latency", "*4"], "a scale needs 'measured' before it"),
         (["--lead-ticks", "soon"], "--lead-ticks 'soon'"),
+        (["--latency", "40ms", "--lead-state", "later"], "--lead-state 'later': expected one of current, predicted"),
         (["--rtc"], "guides a teacher's multi-step sampler"),
     ],
 )

@@ -592,5 +592,10 @@ def test_latency_sweep_runs_each_setting_once_and_keeps_other_lead_rules_apart(w
     assert lead0["rows"][0]["report"] == "stages/student/eval-lat40ms-lead0.json"
     assert json.loads((workdir / lead0["rows"][0]["report"]).read_text())["simulated_latency"]["lead_setting"] == 0
     assert report.stat().st_mtime_ns == written
+    predicted = sweep("--lead-state", "predicted")
+    assert predicted["rows"][0]["report"] == "stages/student/eval-lat40ms-predicted.json"
+    assert predicted["lead_state"] == "predicted" and default["lead_state"] == "current"
+    again = json.loads((workdir / predicted["rows"][0]["report"]).read_text())["simulated_latency"]
+    assert again["lead_state"] == "predicted" and report.stat().st_mtime_ns == written
     bad = subprocess.run([sys.executable, *base, "--lead-ticks", "soon"], cwd=workdir, capture_output=True, text=True)
     assert bad.returncode == 2 and "expected a number of ticks (>= 0) or auto" in bad.stderr

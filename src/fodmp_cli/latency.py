@@ -15,7 +15,8 @@ Fixed and scaled latencies are deterministic: the same seeds give bit-identical 
 A plan requested from the observation at tick ``t`` (sim time ``t * dt``) becomes available at
 ``t * dt + latency``, so the executor first offers it at tick ``ceil(t + latency / dt)``; the plan in force keeps
 running meanwhile (and the executor holds a safe command if it runs out). :func:`lead_ticks` is the rule by which
-requests are issued ahead of the old plan's end, shared with ``fodmp robot``.
+requests are issued ahead of the old plan's end, and the lead state (:data:`LEAD_STATES`) what a plan asked for
+ahead is made from, both shared with ``fodmp robot``.
 """
 
 from __future__ import annotations
@@ -29,6 +30,10 @@ from fodmp_cli.errors import UserError
 
 #: accepted forms, for messages
 FORMS = "0 (lockstep), measured, measured*K (K > 0), or a fixed time such as 120ms or 0.12s"
+#: what a plan requested ``lead`` ticks before its takeover is made from (``--lead-state``): ``current``, the state
+#: at the request, the plan indexed by the ticks since it and entered at its point ``lead``; ``predicted``, the
+#: commanded state predicted for its takeover, the plan starting then (the executor's docstring)
+LEAD_STATES = ("current", "predicted")
 #: a latency below this many ticks counts as arriving at its own tick (float rounding of t * dt + latency)
 _TICK_EPSILON = 1e-9
 
@@ -150,3 +155,21 @@ def parse_lead_ticks(text: str | int) -> int | Literal["auto"]:
     if value < 0:
         raise UserError(f"--lead-ticks {text!r}: expected a number of ticks (>= 0) or auto")
     return value
+
+
+def parse_lead_state(text: str) -> Literal["current", "predicted"]:
+    """``current`` or ``predicted`` (:data:`LEAD_STATES`), from a flag or a recipe field."""
+    value = str(text).strip().lower()
+    if value == "current":
+        return "current"
+    if value == "predicted":
+        return "predicted"
+    raise UserError(f"--lead-state {text!r}: expected one of {', '.join(LEAD_STATES)}")
+
+
+def lead_file_suffix(lead: int | str, lead_state: str, rtc: bool = False) -> str:
+    """What an eval report's default name adds for a lead rule other than the default (``-lead0``,
+    ``-predicted``, ``-lead2-predicted``), so reports under different rules sit side by side. Real-time chunking
+    requests each chunk when due (its lead only sets how many steps it freezes), so no lead state applies to it."""
+    suffix = "" if lead == "auto" else f"-lead{lead}"
+    return suffix + ("" if lead_state == "current" or rtc else f"-{lead_state}")

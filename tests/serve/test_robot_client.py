@@ -140,8 +140,8 @@ def test_realtime_robot_indexes_each_plan_by_ticks_since_its_request(endpoint: s
         plan = trace.plans[request_id]
         assert index == tick - plan.start_tick
         np.testing.assert_array_equal(trace.commanded[tick], plan.pos[index])
-    starts = sorted(plan.start_tick for plan in trace.plans.values())
-    assert starts[0] == 0 and all(b - a >= 8 for a, b in itertools.pairwise(starts))  # replan every act
+    takeovers = sorted(plan.takeover_tick for plan in trace.plans.values())
+    assert takeovers[0] == 0 and all(b - a >= 8 for a, b in itertools.pairwise(takeovers))  # replan every act
     lat = report["latency_ms"]
     assert lat["request_to_reply"]["n"] >= report["plans"]["used"] and lat["request_to_reply"]["p50"] > 0
     assert lat["server_compute"]["p50"] > 0 and lat["plan_age_at_use"]["p50"] > 0
@@ -244,8 +244,8 @@ def test_executor_holds_the_last_commanded_point_at_zero_velocity_when_plans_run
     action, held = executor.command(2, record)  # arrived a tick late: starts at its second point
     assert not held and np.array_equal(action[:2], pos[1]) and executor.activated is plan
     np.testing.assert_allclose(executor.dy_prev, (pos[1] - [1.0, 2.0]) / 0.1)
-    _, y0, _, start = executor.request_state(record, tick=3)
-    assert start == 3 and np.array_equal(y0, pos[1])  # lead 0: from the commanded point now
+    state = executor.request_state(record, tick=3)
+    assert state.start_tick == state.takeover_tick == 3 and np.array_equal(state.y0, pos[1])  # lead 0: from now
     executor.command(3, record)
     action, held = executor.command(4, record)  # horizon passed, nothing newer: hold at the last point
     assert held and np.array_equal(action, [1.3, 2.0, 0.0, 0.0]) and np.array_equal(executor.dy_prev, [0.0, 0.0])
@@ -257,7 +257,13 @@ def test_executor_holds_the_last_commanded_point_at_zero_velocity_when_plans_run
 
 def test_a_plan_requested_ahead_starts_from_the_predicted_state_and_takes_over_on_time() -> None:
     executor = PlanExecutor(
-        RecordingPlugin(), obs_steps=2, act_steps=2, pred_steps=4, dt=0.1, initial_state="commanded"
+        RecordingPlugin(),
+        obs_steps=2,
+        act_steps=2,
+        pred_steps=4,
+        dt=0.1,
+        initial_state="commanded",
+        lead_state="predicted",
     )
     record = {"obs": np.zeros(4)}
     executor.reset(record)
@@ -266,9 +272,9 @@ def test_a_plan_requested_ahead_starts_from_the_predicted_state_and_takes_over_o
     executor.command(0, record)
     assert not executor.needs_plan(0, lead=1) and executor.needs_plan(1, lead=1)
     # Sent at tick 1 for a plan starting at tick 2: y0/dy0 are what tick 1 will command.
-    _, y0, dy0, start = executor.request_state(record, tick=1, lead=1)
-    assert start == 2 and np.array_equal(y0, first[1])
-    np.testing.assert_allclose(dy0, (first[1] - first[0]) / 0.1)
+    state = executor.request_state(record, tick=1, lead=1)
+    assert state.start_tick == state.takeover_tick == 2 and np.array_equal(state.y0, first[1])
+    np.testing.assert_allclose(state.dy0, (first[1] - first[0]) / 0.1)
     second = np.array([[2.0, 3.0], [2.1, 3.0], [2.2, 3.0], [2.3, 3.0]])
     assert executor.offer(ActivePlan(2, 2, second, second), tick=1) == "accepted"  # before its start: pending
     assert not executor.needs_plan(1, lead=1)
@@ -277,3 +283,29 @@ def test_a_plan_requested_ahead_starts_from_the_predicted_state_and_takes_over_o
     action, _ = executor.command(2, record)
     assert np.array_equal(action[:2], second[0]) and executor.activated is not None  # first point, on time
     assert executor.trace.seams == [0, 2] and executor.trace.sources == [(1, 0), (1, 1), (2, 0)]
+
+
+def test_a_plan_requested_ahead_from_the_current_state_waits_and_enters_at_its_point_lead() -> None:
+    """The default rule: requested a tick before the old plan's act steps end, from the state at the request (what
+    the observation shows), indexed from the request; it arrives at once but the old plan finishes its steps first."""
+    executor = PlanExecutor(
+        RecordingPlugin(), obs_steps=2, act_steps=2, pred_steps=4, dt=0.1, initial_state="commanded"
+    )
+    record = {"obs": np.zeros(4)}
+    executor.reset(record)
+    first = np.array([[1.1, 2.0], [1.2, 2.1], [1.4, 2.2], [1.7, 2.3]])
+    assert executor.offer(ActivePlan(1, 0, first, first), tick=0) == "accepted"
+    executor.command(0, record)
+    assert executor.needs_plan(1, lead=1)
+    state = executor.request_state(record, tick=1, lead=1)
+    assert (state.start_tick, state.takeover_tick) == (1, 2) and np.array_equal(state.y0, first[0])
+    np.testing.assert_allclose(state.dy0, (first[0] - [1.0, 2.0]) / 0.1)  # the velocity commanded at tick 0
+    second = np.array([[2.0, 3.0], [2.1, 3.0], [2.2, 3.0], [2.3, 3.0]])
+    assert executor.offer(state.plan(2, second, second), tick=1) == "accepted"
+    action, _ = executor.command(1, record)
+    assert np.array_equal(action[:2], first[1]) and executor.activated is None  # not before its takeover
+    assert executor.planned_positions(1, 1)[0].tolist() == first[1].tolist()
+    action, _ = executor.command(2, record)
+    assert np.array_equal(action[:2], second[1]) and executor.activated is not None  # its point 1 = 2 - 1
+    assert executor.trace.sources == [(1, 0), (1, 1), (2, 1)]
+    assert not executor.needs_plan(2, lead=1) and executor.needs_plan(3, lead=1)  # every act ticks

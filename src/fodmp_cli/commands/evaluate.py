@@ -65,8 +65,17 @@ def eval_command(
         typer.Option(
             "--lead-ticks",
             metavar="N|auto",
-            help="request each plan N ticks before it starts; auto (default): enough for a plan of the expected "
-            "latency to be ready when the plan in force has run its act steps",
+            help="request each plan N ticks before it is to take over; auto (default): enough for a plan of the "
+            "expected latency to be ready when the plan in force has run its act steps",
+        ),
+    ] = None,
+    lead_state: Annotated[
+        str | None,
+        typer.Option(
+            "--lead-state",
+            metavar="current|predicted",
+            help="what a plan requested ahead is made from: current (default: the state at the request, the plan "
+            "indexed by the time since it) or predicted (the commanded state predicted for its takeover)",
         ),
     ] = None,
     rtc: Annotated[
@@ -108,6 +117,7 @@ def eval_command(
         act_steps=act_steps,
         latency=latency if latency is not None else str(defaults.get("latency", "0")),
         lead=lead_ticks if lead_ticks is not None else defaults.get("lead_ticks", "auto"),
+        lead_state=lead_state if lead_state is not None else defaults.get("lead_state", "current"),
         rtc=rtc,
         video=video,
     )

@@ -81,11 +81,20 @@ def robot_command(
         typer.Option(
             "--lead-ticks",
             metavar="N|auto",
-            help="request each plan N ticks before it starts, from the commanded state predicted for its start (0: "
-            "from the state when sent); auto (default): enough for a reply of the measured round trip to be there "
-            "when the plan in force has run its act steps, the rule of fodmp eval --latency",
+            help="request each plan N ticks before it is to take over; auto (default): enough for a reply of the "
+            "measured round trip to be there when the plan in force has run its act steps, the rule of fodmp eval "
+            "--latency",
         ),
     ] = "auto",
+    lead_state: Annotated[
+        str,
+        typer.Option(
+            "--lead-state",
+            metavar="current|predicted",
+            help="what a plan requested ahead is made from: current (default: the state when sent, the plan indexed "
+            "by the time since) or predicted (the commanded state predicted for its takeover), as in fodmp eval",
+        ),
+    ] = "current",
     act_steps: Annotated[
         int | None,
         typer.Option(
@@ -112,7 +121,7 @@ def robot_command(
     """
     # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli import registry
-    from fodmp_cli.latency import parse_lead_ticks
+    from fodmp_cli.latency import parse_lead_state, parse_lead_ticks
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.runtime.policy import resolve_act_steps
     from fodmp_cli.serve.robot import Robot, RobotSettings
@@ -137,6 +146,7 @@ def robot_command(
         realtime_factor=realtime_factor,
         lockstep=lockstep,
         lead_ticks=parse_lead_ticks(lead_ticks),
+        lead_state=parse_lead_state(lead_state),
         act_steps=act_steps,
         recipe_act_steps=loaded.horizon.act,
         request_timeout_s=request_timeout,

@@ -405,8 +405,14 @@ class EvalSection(Section):
     )
     lead_ticks: int | Literal["auto"] = Field(
         "auto",
-        description="how many ticks ahead of its start a plan is requested; auto: enough for a plan of the expected "
-        "latency to be ready when the plan in force has run its horizon.act steps (0 in lockstep)",
+        description="how many ticks before it is to take over a plan is requested; auto: enough for a plan of the "
+        "expected latency to be ready when the plan in force has run its horizon.act steps (0 in lockstep)",
+    )
+    lead_state: Literal["current", "predicted"] = Field(
+        "current",
+        description="what a plan requested ahead is made from: current (the state at the request; the plan is "
+        "indexed by the time since it and takes over at its point lead) or predicted (the commanded state predicted "
+        "for its takeover, where it starts: the rule of earlier releases)",
     )
 
     @model_validator(mode="after")

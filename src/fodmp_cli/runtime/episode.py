@@ -52,8 +52,7 @@ def run_episode(
     for tick in range(max_steps):
         source.before_tick(tick, executor)
         if executor.needs_plan(tick, lead) and source.can_request(tick):
-            *inputs, start_tick = executor.request_state(record, tick, lead)
-            source.request(tick, start_tick, tuple(inputs), executor)  # type: ignore[arg-type]
+            source.request(tick, executor.request_state(record, tick, lead), executor)
         action, was_held = executor.command(tick, record)
         held += was_held
         source.after_command(tick, executor)

@@ -15,14 +15,43 @@ from typing import Any
 
 import numpy as np
 
+from fodmp_cli.latency import parse_lead_state
+
 
 @dataclass
 class ActivePlan:
     request_id: int
+    #: the tick of the plan's point 0: at tick ``t`` its point ``t - start_tick`` is commanded
     start_tick: int
     pos: np.ndarray
     vel: np.ndarray
     sent: float = 0.0  # perf_counter seconds when its request went out
+    #: the first tick it may take over at, where later than its start (requested ahead from the current state)
+    takeover_at: int | None = None
+
+    @property
+    def takeover_tick(self) -> int:
+        return self.start_tick if self.takeover_at is None else self.takeover_at
+
+
+@dataclass(frozen=True)
+class RequestState:
+    """What a plan request carries (the observation window, ``y0, dy0`` in env units) and where the plan sits in
+    time: its point 0 belongs to ``start_tick`` and it takes over at ``takeover_tick`` at the earliest."""
+
+    obs: np.ndarray
+    y0: np.ndarray
+    dy0: np.ndarray
+    start_tick: int
+    takeover_tick: int
+
+    @property
+    def inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.obs, self.y0, self.dy0
+
+    def plan(self, request_id: int, pos: np.ndarray, vel: np.ndarray, sent: float = 0.0) -> ActivePlan:
+        """The plan that answers this request."""
+        return ActivePlan(request_id, self.start_tick, pos, vel, sent, self.takeover_tick)
 
 
 @dataclass
@@ -41,13 +70,30 @@ class PlanExecutor:
     """Executes ``act`` steps of each plan, then the next plan takes over, from the commanded (or measured) state.
 
     A plan covers ticks ``start_tick .. start_tick + pred - 1``; at tick ``t`` its point ``t - start_tick``
-    is commanded. A request may name a start ``lead`` ticks ahead: its ``y0, dy0`` are then the commanded
-    state the robot will have reached by then (the plan in force, or the hold, is deterministic), so a
-    reply that arrives within ``lead`` ticks takes over seamlessly at its first point; a later one takes
-    over at the point for the current tick.
+    is commanded. A request may go out ``lead`` ticks before the plan in force has run its ``act`` steps, so that
+    its reply is there when they end; ``lead_state`` says how such a plan is made:
+
+    - ``current`` (default): from the state at the request (the commanded one, which is what the observation
+      window shows), indexed by the ticks elapsed since the request; it takes over ``lead`` ticks later at its
+      point ``lead``, or on arrival at the point for that tick if it is late;
+    - ``predicted``: from the commanded state the robot will have reached ``lead`` ticks later (the plan in force,
+      or the hold, is deterministic), starting then: a reply within the lead takes over at its first point; a
+      later one at the point for the current tick.
+
+    With a lead of 0 both are the same: a plan starts where it is requested.
     """
 
-    def __init__(self, plugin: Any, obs_steps: int, act_steps: int, pred_steps: int, dt: float, initial_state: str):
+    def __init__(
+        self,
+        plugin: Any,
+        obs_steps: int,
+        act_steps: int,
+        pred_steps: int,
+        dt: float,
+        initial_state: str,
+        lead_state: str = "current",
+    ):
+        self.lead_state = parse_lead_state(lead_state)
         self.plugin = plugin
         self.obs_key = plugin.spec().obs_key
         self.obs_steps = obs_steps
@@ -73,20 +119,24 @@ class PlanExecutor:
         """Whether a request sent now (for a plan starting at ``tick + lead``) is due: every ``act`` ticks."""
         if self.pending is not None:
             return False
-        return self.plan is None or tick + lead - self.plan.start_tick >= self.act_steps
+        # Due when the plan in force would have run its act steps by the time a reply sent now is expected, counted
+        # from the tick it was to take over at: one request every act ticks whatever the rule.
+        return self.plan is None or tick + lead - self.plan.takeover_tick >= self.act_steps
 
-    def request_state(
-        self, record: Mapping[str, np.ndarray], tick: int, lead: int = 0
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """Observation window, ``y0, dy0`` and start tick for a plan requested at ``tick``."""
-        if self.initial_state == "measured":  # a measured state cannot be predicted: the plan starts now
+    def request_state(self, record: Mapping[str, np.ndarray], tick: int, lead: int = 0) -> RequestState:
+        """What a plan requested at ``tick``, ``lead`` ticks before it is to take over, is made from."""
+        window = np.stack(self.history)
+        if self.initial_state == "measured":
             y0, dy0 = (np.asarray(a, dtype=np.float64) for a in self.plugin.measured_trajectory_state(record))
-            return np.stack(self.history), y0, dy0, tick
+            # A measured state cannot be predicted: under "predicted" the plan starts now, as with no lead.
+            return RequestState(window, y0, dy0, tick, tick + lead if self.lead_state == "current" else tick)
+        if self.lead_state == "current":
+            return RequestState(window, self.y_prev, self.dy_prev, tick, tick + lead)
         y, dy = self.y_prev, self.dy_prev
         for t in range(tick, tick + lead):  # what command() will do until the plan starts
             point = self._point(t)
             y, dy = (y, np.zeros_like(y)) if point is None else (point[0], (point[0] - y) / self.dt)
-        return np.stack(self.history), y, dy, tick + lead
+        return RequestState(window, y, dy, tick + lead, tick + lead)
 
     def planned_positions(self, tick: int, count: int) -> np.ndarray:
         """``[count, D]``: what this executor will command at ticks ``tick ..`` if no other plan arrives (the plan
@@ -110,7 +160,9 @@ class PlanExecutor:
 
     def _point(self, tick: int) -> tuple[np.ndarray, np.ndarray, ActivePlan, int] | None:
         for plan in (self.pending, self.plan):
-            if plan is not None and 0 <= tick - plan.start_tick < self.pred_steps:
+            if plan is None or (plan is self.pending and tick < plan.takeover_tick):
+                continue
+            if 0 <= tick - plan.start_tick < self.pred_steps:
                 index = tick - plan.start_tick
                 return plan.pos[index], plan.vel[index], plan, index
         return None
@@ -118,11 +170,11 @@ class PlanExecutor:
     def command(self, tick: int, record: Mapping[str, np.ndarray]) -> tuple[np.ndarray, bool]:
         """The env action for this tick and whether it is a hold (no plan covers the tick)."""
         self.activated = None
-        if self.pending is not None and tick >= self.pending.start_tick:
+        if self.pending is not None and tick >= self.pending.takeover_tick:
             self.plan, self.pending, self.activated = self.pending, None, self.pending
             self.trace.seams.append(len(self.trace.commanded))
             self.trace.plans[self.plan.request_id] = self.plan
-        point = self._point(tick)  # a pending plan starts later: the plan in force still covers this tick
+        point = self._point(tick)  # a pending plan takes over later: the plan in force still covers this tick
         if point is not None:
             pos, vel, plan, index = point
             self.trace.sources.append((plan.request_id, index))

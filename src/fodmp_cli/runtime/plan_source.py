@@ -21,15 +21,15 @@ from typing import Any, Protocol
 import numpy as np
 
 from fodmp_cli.latency import LatencyModel, ready_tick
-from fodmp_cli.runtime.executor import ActivePlan, PlanExecutor
+from fodmp_cli.runtime.executor import ActivePlan, PlanExecutor, RequestState
 from fodmp_cli.runtime.policy import Plan, Policy
 
 
 class PlanSource(Protocol):
     """What the episode loop needs of a plan source (see the module docstring)."""
 
-    #: ticks ahead of the request that its plan starts at: its ``y0, dy0`` are the commanded state predicted for
-    #: then, so a plan that arrives within the lead takes over at its first point
+    #: ticks between a request and when its plan is to take over (the executor's ``lead_state`` says from which
+    #: state the plan is made and where it is entered)
     lead_ticks: int
 
     def begin_episode(self, seed: int, record: Mapping[str, np.ndarray], executor: PlanExecutor) -> None:
@@ -41,11 +41,9 @@ class PlanSource(Protocol):
     def can_request(self, tick: int) -> bool:
         """Whether a request may go out now (one request is in flight at a time)."""
 
-    def request(
-        self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
-    ) -> None:
-        """Ask for a plan from ``inputs = (observation window, y0, dy0)`` (env units) that starts at
-        ``start_tick``; a plan ready at once is offered to ``executor`` here."""
+    def request(self, tick: int, state: RequestState, executor: PlanExecutor) -> None:
+        """Ask for a plan from ``state`` (observation window, ``y0, dy0`` in env units, where it sits in time); a
+        plan ready at once is offered to ``executor`` here."""
 
     def after_command(self, tick: int, executor: PlanExecutor) -> None:
         """Called after the executor commanded ``tick`` (``executor.activated`` is the plan that took over, if
@@ -59,12 +57,11 @@ class InProcessPlanSource:
     """The policy in this process, planning when asked: ``fodmp eval``'s source, in simulated time.
 
     Each plan is computed at once but becomes available only after the latency model's delay
-    (:mod:`~fodmp_cli.latency`): at the first tick at or after ``request time + delay``. Latency ``0`` is
-    lockstep, the plan in force at its own tick. One request is in flight at a time, as on one accelerator; it is
-    issued ``lead_ticks`` ahead of the plan's start, from the commanded state the executor predicts for then
-    (:func:`~fodmp_cli.latency.lead_ticks`). Each episode reseeds the policy with the episode seed, so an
-    episode's plans do not depend on what ran before it. ``record_inputs`` keeps every plan's inputs (for ``fodmp
-    eval --record-inputs``).
+    (:mod:`~fodmp_cli.latency`): at the first tick at or after ``request time + delay``. Latency ``0`` is lockstep,
+    the plan in force at its own tick. One request is in flight at a time, as on one accelerator; it is issued
+    ``lead_ticks`` before the plan is to take over (:func:`~fodmp_cli.latency.lead_ticks`). Each episode reseeds
+    the policy with the episode seed, so an episode's plans do not depend on what ran before it.
+    ``record_inputs`` keeps every plan's inputs (for ``fodmp eval --record-inputs``).
     """
 
     def __init__(
@@ -85,7 +82,7 @@ class InProcessPlanSource:
         self.plan_ms: list[float] = []
         self.delay_ms: list[float] = []
         self.plan_inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self.late_plans = 0  # available after the tick they start at: entered at a later point
+        self.late_plans = 0  # available after the tick they were to take over at: entered at a later point
         self.discarded: dict[str, int] = {"stale": 0, "expired": 0}
         self._in_flight: tuple[int, ActivePlan] | None = None  # (ready tick, plan)
 
@@ -100,35 +97,27 @@ class InProcessPlanSource:
     def can_request(self, tick: int) -> bool:
         return self._in_flight is None
 
-    def _plan(
-        self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
-    ) -> Plan:
-        return self.policy.plan(*inputs)
+    def _plan(self, tick: int, state: RequestState, executor: PlanExecutor) -> Plan:
+        return self.policy.plan(*state.inputs)
 
-    def request(
-        self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
-    ) -> None:
-        plan = self._plan(tick, start_tick, inputs, executor)
+    def request(self, tick: int, state: RequestState, executor: PlanExecutor) -> None:
+        plan = self._plan(tick, state, executor)
         self._requests += 1
         delay = self.latency.delay_s(plan.compute_ms)
         self.plan_ms.append(plan.compute_ms)
         self.delay_ms.append(delay * 1000.0)
         if self.record_inputs:
-            self.plan_inputs.append(inputs)
+            self.plan_inputs.append(state.inputs)
         ready = ready_tick(tick, delay, self.policy.dt)
-        self._in_flight = (ready, ActivePlan(self._requests, self._start_tick(tick, start_tick), plan.pos, plan.vel))
+        self._in_flight = (ready, state.plan(self._requests, plan.pos, plan.vel))
         if ready <= tick:
             self._deliver(tick, executor)
-
-    def _start_tick(self, tick: int, start_tick: int) -> int:
-        """The tick the plan's first point belongs to (its time origin)."""
-        return start_tick
 
     def _deliver(self, tick: int, executor: PlanExecutor) -> None:
         assert self._in_flight is not None
         ready, plan = self._in_flight
         self._in_flight = None
-        if ready > plan.start_tick:
+        if ready > plan.takeover_tick:
             self.late_plans += 1
         verdict = executor.offer(plan, tick)
         if verdict != "accepted":
@@ -163,19 +152,15 @@ class RealTimeChunkingSource(InProcessPlanSource):
     """
 
     def __init__(self, policy: Policy, latency: LatencyModel, frozen_ticks: int, record_inputs: bool = False) -> None:
+        # No lead: a chunk is indexed from its request, its first d points being the frozen, already executing ones.
         super().__init__(policy, latency, lead_ticks=0, record_inputs=record_inputs)
         self.frozen_ticks = frozen_ticks
 
-    def _start_tick(self, tick: int, start_tick: int) -> int:
-        return tick  # indexed from its request: its first d points are the frozen, already executing ones
-
-    def _plan(
-        self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
-    ) -> Plan:
+    def _plan(self, tick: int, state: RequestState, executor: PlanExecutor) -> Plan:
         policy = self.policy
         target = executor.planned_positions(tick, policy.pred_steps)
         weights = rtc_weights(policy.pred_steps, policy.act_steps, self.frozen_ticks)
-        return policy.plan(*inputs, guide=(target, weights))
+        return policy.plan(*state.inputs, guide=(target, weights))
 
 
 def rtc_weights(horizon: int, executed: int, delay: int) -> np.ndarray:

@@ -23,9 +23,10 @@ from fodmp_cli.serve import wire
 class SentRequest:
     request_id: int
     episode: int
-    start_tick: int  # the tick the requested plan starts at
+    start_tick: int  # the tick of the requested plan's point 0
     sent: float  # perf_counter seconds
     seed: int
+    takeover_tick: int | None = None  # the first tick it may take over at, where later than its start
 
 
 @dataclass(frozen=True)

@@ -7,13 +7,14 @@ through a zenoh querier with callbacks, and replies land in an inbox the loop dr
 Execution is ``fodmp eval``'s: the one executor (:class:`~fodmp_cli.runtime.executor.PlanExecutor`) on the one
 episode loop (:func:`~fodmp_cli.runtime.episode.run_episode`), this robot being the loop's plan source, with what
 real time forces: a plan is indexed by the ticks elapsed since the tick it starts at, and the robot never waits
-for the network. A request names its plan's start ``lead_ticks`` ahead (default ``auto``: the measured round trip
-in ticks, the rule of ``fodmp eval --latency``) and carries the commanded state the robot will have reached by
-then, which it knows because the plan in force is deterministic; a reply within that lead takes over at its first
-point, continuous in position and velocity like an eval seam, a later one at the point for the current tick. The
-newest plan wins; a reply not newer than the plan in force is discarded as stale, one whose horizon has already
-passed as expired. When no plan covers the tick (server absent, slow or dead) the robot holds the last commanded
-position at zero velocity through ``plugin.action_from_plan`` and keeps retrying.
+for the network. A request goes out ``lead_ticks`` before its plan is to take over (default ``auto``: the measured
+round trip in ticks, the rule of ``fodmp eval --latency``), made as ``lead_state`` says (the executor's rule, shared
+with eval): by default from the state at the request and indexed by the ticks since it, so a reply within the lead
+takes over at its point ``lead``; with ``predicted`` from the commanded state the robot will have reached by then
+(the plan in force is deterministic), taking over at its first point. A later reply takes over at the point for the
+current tick. The newest plan wins; a reply not newer than the plan in force is discarded as stale, one whose
+horizon has already passed as expired. When no plan covers the tick (server absent, slow or dead) the robot holds
+the last commanded position at zero velocity through ``plugin.action_from_plan`` and keeps retrying.
 
 ``lockstep=True`` waits for every reply before stepping (no real time, no lead): then the executed plans
 are the ones ``fodmp eval`` would execute, which the tests use to check the plumbing exactly.
@@ -33,9 +34,9 @@ from typing import Any, Literal
 import numpy as np
 
 from fodmp_cli.errors import StageError, UserError
-from fodmp_cli.latency import lead_ticks, parse_lead_ticks
+from fodmp_cli.latency import lead_ticks, parse_lead_state, parse_lead_ticks
 from fodmp_cli.runtime.episode import run_episode
-from fodmp_cli.runtime.executor import ActivePlan, EpisodeTrace, PlanExecutor
+from fodmp_cli.runtime.executor import ActivePlan, EpisodeTrace, PlanExecutor, RequestState
 from fodmp_cli.runtime.metrics import percentile_summary, wilson_interval
 from fodmp_cli.runtime.policy import resolve_act_steps
 from fodmp_cli.serve import wire
@@ -57,9 +58,11 @@ class RobotSettings:
     retry_interval_s: float = 0.05
     #: how long to wait for ``<key>/info`` at start and for the first plan of each episode
     start_timeout_s: float = 10.0
-    #: ask for each plan this many ticks before it starts, from the commanded state predicted for its start
-    #: (0: the plan starts at the tick its request is sent, from the state then, as fodmp eval's plans do)
+    #: ask for each plan this many ticks before it is to take over (0: when the plan in force has run its act steps)
     lead_ticks: int | Literal["auto"] = "auto"
+    #: what a plan asked for ahead is made from: ``current`` (the state at the request, indexed from it) or
+    #: ``predicted`` (the state predicted for its takeover); the executor's rule (docs/latency.md)
+    lead_state: str = "current"
     #: steps of each plan to execute before the next one takes over (``--act-steps``); default: ``recipe_act_steps``
     act_steps: int | None = None
     #: the recipe's horizon.act, executed when ``act_steps`` is unset, as ``fodmp run``'s evals do, whatever act the
@@ -109,6 +112,7 @@ class Robot:
         if not settings.realtime_factor > 0:
             raise UserError(f"--realtime-factor {settings.realtime_factor}: must be > 0")
         parse_lead_ticks(settings.lead_ticks)  # refused here, by name, before any connection
+        parse_lead_state(settings.lead_state)
         self.plugin = plugin
         self.env_name = env_name
         self.env_config = env_config
@@ -184,7 +188,13 @@ class Robot:
             timeout = settings.request_timeout_s or max(self.pred_steps * self.tick_s, 0.05)
             client = self._client = PlanClient(session, self.key, timeout)
             executor = self.executor = PlanExecutor(
-                self.plugin, int(horizon["obs"]), self.act_steps, self.pred_steps, self.dt, info["initial_state"]
+                self.plugin,
+                int(horizon["obs"]),
+                self.act_steps,
+                self.pred_steps,
+                self.dt,
+                info["initial_state"],
+                settings.lead_state,
             )
             env = self.plugin.make_env()
             limit = settings.max_steps or self.spec.max_episode_steps
@@ -266,10 +276,8 @@ class Robot:
     def can_request(self, tick: int) -> bool:
         return self._may_send()
 
-    def request(
-        self, tick: int, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray], executor: PlanExecutor
-    ) -> None:
-        self._send(start_tick, inputs)
+    def request(self, tick: int, state: RequestState, executor: PlanExecutor) -> None:
+        self._send(state)
         if self.settings.lockstep:
             self._await_outcome(tick, time.perf_counter() + self._client.timeout_s + 1.0)
 
@@ -290,8 +298,7 @@ class Robot:
         executor = self.executor
         while executor.pending is None and time.perf_counter() < deadline:
             if self._may_send():
-                *inputs, start_tick = executor.request_state(record, 0, 0)
-                self._send(start_tick, tuple(inputs))  # type: ignore[arg-type]
+                self._send(executor.request_state(record, 0, 0))
             self._await_outcome(0, deadline)
             if executor.pending is None:
                 time.sleep(min(self.settings.retry_interval_s, max(0.0, deadline - time.perf_counter())))
@@ -304,12 +311,14 @@ class Robot:
             self._in_flight = None  # zenoh always reports completion; this only guards against a lost callback
         return self._in_flight is None and now >= self._retry_at
 
-    def _send(self, start_tick: int, inputs: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
-        obs, y0, dy0 = inputs
+    def _send(self, state: RequestState) -> None:
+        obs, y0, dy0 = state.inputs
         seed = request_seed(self._episode_seed, self._request_index)
         self._request_index += 1
         self._next_id += 1
-        sent = SentRequest(self._next_id, self._episode_index, start_tick, time.perf_counter(), seed)
+        sent = SentRequest(
+            self._next_id, self._episode_index, state.start_tick, time.perf_counter(), seed, state.takeover_tick
+        )
         payload = wire.encode_plan_request(
             wire.PlanRequest(
                 sent.request_id,
@@ -385,9 +394,8 @@ class Robot:
         if sent.episode != self._episode_index:
             stats.discarded["stale"] += 1
             return
-        plan = ActivePlan(
-            sent.request_id, sent.start_tick, reply.pos.astype(np.float64), reply.vel.astype(np.float64), sent.sent
-        )
+        pos, vel = reply.pos.astype(np.float64), reply.vel.astype(np.float64)
+        plan = ActivePlan(sent.request_id, sent.start_tick, pos, vel, sent.sent, sent.takeover_tick)
         verdict = self.executor.offer(plan, tick)
         if verdict != "accepted":
             stats.discarded[verdict] += 1
@@ -415,6 +423,7 @@ class Robot:
             "initial_state": self.info["initial_state"],  # where each plan's y0, dy0 came from
             "lead_setting": "lockstep" if settings.lockstep else settings.lead_ticks,
             "lead_ticks": self.lead_ticks,
+            "lead_state": settings.lead_state,
             "act_steps": self.act_steps,
             "act_steps_override": self.act_override,  # None: the served policy's horizon.act
             "episodes": n,

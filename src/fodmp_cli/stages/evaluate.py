@@ -23,7 +23,7 @@ from fodmp_cli.artifacts import atomic_write_json, check_output_path, file_sha25
 from fodmp_cli.data.plan_inputs import save_plan_inputs
 from fodmp_cli.data.render import FrameRecorder, write_video
 from fodmp_cli.errors import StageError, UserError
-from fodmp_cli.latency import LatencyModel, lead_ticks, parse_lead_ticks
+from fodmp_cli.latency import LatencyModel, lead_file_suffix, lead_ticks, parse_lead_state, parse_lead_ticks
 from fodmp_cli.progress import ProgressBar
 from fodmp_cli.reports import override_report_name
 from fodmp_cli.runtime.episode import run_episode
@@ -54,13 +54,21 @@ class Execution:
     latency: LatencyModel = field(default_factory=lambda: LatencyModel("lockstep"))
     lead: int | Literal["auto"] = "auto"
     rtc: bool = False
+    lead_state: Literal["current", "predicted"] = "current"
 
     def as_json(self) -> dict[str, Any]:
-        return {"latency": asdict(self.latency), "lead": self.lead, "rtc": self.rtc}
+        return {"latency": asdict(self.latency), "lead": self.lead, "rtc": self.rtc, "lead_state": self.lead_state}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Execution:
-        return cls(LatencyModel(**data["latency"]), data["lead"], bool(data["rtc"]))
+        return cls(LatencyModel(**data["latency"]), data["lead"], bool(data["rtc"]), data["lead_state"])
+
+    def report_name(self, sampler_steps: int | None, act_steps: int | None) -> str:
+        """Eval's default report name under these settings (the lead rule named where it is not the default)."""
+        name = override_report_name(sampler_steps, act_steps, self.latency.file_tag(), self.rtc)
+        if self.latency.kind == "lockstep":  # no lead in lockstep: every rule executes the same
+            return name
+        return name.removesuffix(".json") + lead_file_suffix(self.lead, self.lead_state, self.rtc) + ".json"
 
 
 def _warm_up(policy: Policy, plugin: Any, env: Any, seed: int, timed: int = 0) -> list[float]:
@@ -123,6 +131,7 @@ def _rollouts(
         pred_steps=policy.pred_steps,
         dt=policy.dt,
         initial_state=policy.meta["action_mapping"]["initial_state"],
+        lead_state=run.lead_state,
     )
     try:
         timed = _warm_up(
@@ -173,11 +182,13 @@ def resolve_execution(
     rtc: bool,
     seed: int,
     sampler_steps: int | None,
+    lead_state: str = "current",
 ) -> tuple[Execution, float | None]:
     """The execution settings checked against the policy, with a ``measured*K`` latency resolved to the fixed one
     it stands for (timed in a process of its own, as a worker plans): ``(execution, median plan ms or None)``."""
     model = LatencyModel.parse(latency)
     lead_setting = parse_lead_ticks(lead)
+    state = parse_lead_state(lead_state)
     if rtc and meta["kind"] != "teacher":
         raise UserError(
             f"--rtc (real-time chunking) guides a teacher's multi-step sampler; {policy_path} is a {meta['kind']}"
@@ -190,7 +201,7 @@ def resolve_execution(
         with ctx.Pool(1) as pool:
             calibrated = json.loads(pool.apply(_calibrate, (str(policy_path), seed, sampler_steps, 1)))
         model = model.resolved(calibrated)
-    return Execution(model, lead_setting, rtc), calibrated
+    return Execution(model, lead_setting, rtc, state), calibrated
 
 
 def evaluate(
@@ -209,15 +220,17 @@ def evaluate(
     lead: int | str = "auto",
     rtc: bool = False,
     video: int = 0,
+    lead_state: str = "current",
 ) -> dict[str, Any]:
     """Roll the policy out on ``episodes`` seeds from ``seed``; ``sampler_steps`` overrides its sampler's step
     count and ``act_steps`` (or a recipe's ``recipe_act``, see :func:`~fodmp_cli.runtime.policy.resolve_act_steps`)
     how many steps of each plan run before a replan (the report then goes to ``RUN_DIR/eval-steps{N}.json``,
     ``eval-act{A}.json`` or ``eval-steps{N}-act{A}.json``, never over the stage's ``eval.json``); ``record_inputs``
-    writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`). ``latency``, ``lead`` and ``rtc``
-    execute plans in simulated time (:mod:`fodmp_cli.latency`; the report's name then says so, e.g.
-    ``eval-lat120ms.json``). ``video`` records the first that many episodes as GIFs beside the report (or in
-    ``videos/`` of the working directory for a policy file evaluated without ``out``)."""
+    writes every plan's inputs there (see :mod:`fodmp_cli.data.plan_inputs`). ``latency``, ``lead``, ``lead_state``
+    and ``rtc`` execute plans in simulated time (:mod:`fodmp_cli.latency`; the report's name then says so, e.g.
+    ``eval-lat120ms.json``, ``eval-lat120ms-lead0.json``). ``video`` records the first that many episodes as
+    GIFs beside the report (or in ``videos/`` of the working directory for a policy file evaluated without
+    ``out``)."""
 
     policy_path = resolve_policy_path(target)
     meta = read_policy_metadata(policy_path)
@@ -230,12 +243,12 @@ def evaluate(
         raise UserError(f"eval seeds overlap the training episodes' seeds (e.g. {overlap[:3]}); choose another --seed")
     if record_inputs is not None:
         check_output_path(record_inputs, "--record-inputs", "file")
-    execution, calibrated = resolve_execution(policy_path, meta, latency, lead, rtc, seed, sampler_steps)
+    execution, calibrated = resolve_execution(policy_path, meta, latency, lead, rtc, seed, sampler_steps, lead_state)
     started = time.time()
     recording = record_inputs is not None
     chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
 
-    default_name = override_report_name(sampler_steps, act_steps, execution.latency.file_tag(), execution.rtc)
+    default_name = execution.report_name(sampler_steps, act_steps)
     out_path = out if out is not None else (target / default_name if target.is_dir() else None)
     video_dir = out_path.parent / "videos" if out_path is not None else Path("videos")
     stem = out_path.stem if out_path is not None else default_name.removesuffix(".json")
@@ -303,6 +316,7 @@ def latency_summary(execution: Execution, results: list[dict[str, Any]], calibra
         "deterministic": execution.latency.deterministic,
         "calibrated_plan_ms": calibrated_ms,  # measured*K: the median plan time K scales
         "lead_setting": execution.lead,
+        "lead_state": execution.lead_state,
         "lead_ticks": sorted({int(r.get("lead_ticks", 0)) for r in results}),
         "rtc": execution.rtc,
         "applied_delay_ms": percentile_summary([d for r in results for d in r.get("delay_ms", [])]),
@@ -313,7 +327,7 @@ def latency_summary(execution: Execution, results: list[dict[str, Any]], calibra
         "ticks": sum(int(r["steps"]) for r in results),
         "definitions": {
             "applied_delay_ms": "simulated time from a plan's request to when it became available",
-            "late_plans": "plans available only after the tick they start at: entered at a later point",
+            "late_plans": "plans available only after the tick they were to take over at: entered at a later point",
             "discarded_plans": "plans not newer than the one in force (stale) or whose horizon had passed (expired)",
             "held_ticks": "ticks no plan covered: the last commanded position held at zero velocity",
         },

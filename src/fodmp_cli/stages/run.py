@@ -213,6 +213,7 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
             recipe_act=recipe.horizon.act,
             latency=recipe.eval.latency,
             lead=recipe.eval.lead_ticks,
+            lead_state=recipe.eval.lead_state,
         )
         rep["stage_key"] = stamp_key
         atomic_write_json(eval_path, rep)
