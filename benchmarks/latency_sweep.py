@@ -45,9 +45,14 @@ def _cached(
         and report.get("seeds") == seeds
         and report.get("simulated_latency", {}).get("rtc") == rtc
         and report.get("simulated_latency", {}).get("lead_setting", "auto") == lead
-        # reports from before the lead state was recorded were made under "predicted"; with no lead (lead 0, or
-        # real-time chunking, which requests each chunk when due) every state rule executes the same
-        and (lead == 0 or rtc or report.get("simulated_latency", {}).get("lead_state", "predicted") == lead_state)
+        # reports from before the lead state was recorded were made under "predicted"; with no lead (lead 0,
+        # lockstep, or real-time chunking, which requests each chunk when due) every state rule executes the same
+        and (
+            lead == 0
+            or rtc
+            or model == "0"
+            or report.get("simulated_latency", {}).get("lead_state", "predicted") == lead_state
+        )
         and (model == "measured" or report.get("simulated_latency", {}).get("model") == model)
     )
     return report if same else None

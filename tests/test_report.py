@@ -198,6 +198,8 @@ def test_a_single_eval_report_and_what_it_carries(tmp_path: Path, capsys: pytest
         simulated_latency={
             "model": "120ms",
             "rtc": False,
+            "lead_setting": "auto",
+            "lead_state": "current",
             "lead_ticks": [3],
             "applied_delay_ms": {"p50": 120.0},
             "plans": 50,
@@ -297,3 +299,23 @@ def test_variants_of_one_method_are_told_apart_minimally(tmp_path: Path, capsys:
     rows = table_rows((out / "report.md").read_text(), "## Success per task")[1:]
     # the two width-256 runs are seeds of one configuration (their names differ, their recipes do not)
     assert sorted((row[2], row[3]) for row in rows) == [("fodmp [reach-w256]", "0, 1"), ("fodmp [reach]", "0")]
+
+
+def test_reports_under_other_lead_rules_are_kept_apart(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """One model at 120 ms under the default lead rule, lead 0 and the predicted state (a report from before the
+    lead state was recorded counts as predicted): three policies, none dropped as a repeat of another."""
+    base = {"model": "120ms", "rtc": False, "lead_ticks": [3], "applied_delay_ms": {"p50": 120.0}}
+    rules = {
+        "eval-lat120ms.json": {"lead_setting": "auto", "lead_state": "current"},
+        "eval-lat120ms-lead0.json": {"lead_setting": 0, "lead_state": "current"},
+        "eval-lat120ms-predicted.json": {"lead_setting": "auto"},
+    }
+    for (name, rule), rate in zip(rules.items(), (0.8, 0.7, 0.4), strict=True):
+        report = eval_report("fodmp", "reach", rate, simulated_latency={**base, **rule})
+        (tmp_path / name).write_text(json.dumps(report))
+    out = tmp_path / "report"
+    assert run_report(capsys, *(str(tmp_path / n) for n in rules), "-o", str(out))[0] == 0
+    markdown = (out / "report.md").read_text()
+    labels = [row[0] for row in table_rows(markdown, "## Methods")[1:]]
+    assert sorted(labels) == ["fodmp @120ms", "fodmp @120ms lead0", "fodmp @120ms predicted"]
+    assert "the same model and eval setting as" not in markdown

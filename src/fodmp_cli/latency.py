@@ -131,7 +131,7 @@ def ready_tick(request_tick: int, delay_s: float, dt: float) -> int:
 
 
 def lead_ticks(setting: int | Literal["auto"], expected_delay_s: float, dt: float) -> int:
-    """How many ticks ahead of its start a plan is requested: ``setting`` where it is a number, else (``auto``)
+    """How many ticks before its takeover a plan is requested: ``setting`` where it is a number, else (``auto``)
     enough ticks for a plan of the expected delay to be ready when the old plan's executed part ends. The one rule
     of ``fodmp eval --latency`` and ``fodmp robot``."""
     if setting != "auto":

@@ -309,3 +309,5 @@ def test_a_plan_requested_ahead_from_the_current_state_waits_and_enters_at_its_p
     assert np.array_equal(action[:2], second[1]) and executor.activated is not None  # its point 1 = 2 - 1
     assert executor.trace.sources == [(1, 0), (1, 1), (2, 1)]
     assert not executor.needs_plan(2, lead=1) and executor.needs_plan(3, lead=1)  # every act ticks
+    # A lead as long as the horizon: none of the plan would execute after its takeover.
+    assert executor.offer(ActivePlan(3, 3, second, second, takeover_at=7), tick=3) == "expired"

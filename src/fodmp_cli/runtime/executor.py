@@ -116,7 +116,7 @@ class PlanExecutor:
         self.history.append(np.asarray(record[self.obs_key], dtype=np.float64).reshape(-1))
 
     def needs_plan(self, tick: int, lead: int = 0) -> bool:
-        """Whether a request sent now (for a plan starting at ``tick + lead``) is due: every ``act`` ticks."""
+        """Whether a request sent now (for a plan to take over at ``tick + lead``) is due: every ``act`` ticks."""
         if self.pending is not None:
             return False
         # Due when the plan in force would have run its act steps by the time a reply sent now is expected, counted
@@ -153,7 +153,7 @@ class PlanExecutor:
         newest = self.pending or self.plan
         if newest is not None and plan.start_tick <= newest.start_tick:
             return "stale"
-        if tick - plan.start_tick >= self.pred_steps:
+        if max(tick, plan.takeover_tick) - plan.start_tick >= self.pred_steps:  # nothing of it would execute
             return "expired"
         self.pending = plan
         return "accepted"

@@ -84,6 +84,7 @@ class RobotStats:
     compute_ms: list[float] = field(default_factory=list)
     age_ms: list[float] = field(default_factory=list)
     index_at_use: list[int] = field(default_factory=list)
+    late_at_use: list[int] = field(default_factory=list)  # ticks after the one it was to take over at
     lateness_ms: list[float] = field(default_factory=list)
     ticks: int = 0
     missed_ticks: int = 0
@@ -287,6 +288,7 @@ class Robot:
             self.stats.plans_used += 1
             self.stats.age_ms.append((time.perf_counter() - activated.sent) * 1000.0)
             self.stats.index_at_use.append(tick - activated.start_tick)
+            self.stats.late_at_use.append(tick - activated.takeover_tick)
 
     def episode_summary(self) -> dict[str, Any]:
         return {"missed_ticks": self._missed}
@@ -448,6 +450,7 @@ class Robot:
             "plans": {
                 "requested": stats.requests,
                 "used": stats.plans_used,
+                "late": sum(1 for late in stats.late_at_use if late > 0),
                 "discarded": dict(stats.discarded),
                 "refused": dict(stats.errors),
                 "no_reply": stats.no_reply,
@@ -462,6 +465,9 @@ class Robot:
             "definitions": {
                 "request_to_reply": "robot clock, request sent to reply decoded (includes server compute)",
                 "plan_age_at_use": "request sent to the tick that first executes the plan",
+                "plan_index_at_use": "the plan's point that tick executes: its lead when on time (lead state "
+                "current), 0 under predicted, more when late",
+                "late": "plans that took over after the tick they were to take over at",
                 "missed": "ticks started more than one tick period after they were due",
                 "held": "ticks with no plan covering them: last commanded position held at zero velocity",
             },

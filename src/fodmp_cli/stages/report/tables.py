@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from fodmp_cli.latency import lead_file_suffix
 from fodmp_cli.reports import report_method
 from fodmp_cli.runtime.metrics import wilson_interval
 from fodmp_cli.stages.report.inputs import EvalReport
@@ -66,10 +67,17 @@ def method_of(report: EvalReport) -> str:
 
 
 def simulated_latency_of(data: Mapping[str, Any]) -> str:
-    """The eval's latency model: ``0`` (lockstep), else e.g. ``120ms``, ``measured``, with ``+rtc``."""
+    """The eval's latency model: ``0`` (lockstep), else e.g. ``120ms``, ``measured``, with ``+rtc`` and a lead rule
+    other than the default (``120ms lead0``, ``120ms predicted``), the suffix of eval's report names."""
     simulated = data.get("simulated_latency") or {}
     model = str(simulated.get("model", "0"))
-    return model + ("+rtc" if simulated.get("rtc") else "")
+    label = model + ("+rtc" if simulated.get("rtc") else "")
+    if model == "0":
+        return label
+    # Reports from before the lead state was recorded were made under "predicted".
+    lead, state = simulated.get("lead_setting", "auto"), simulated.get("lead_state", "predicted")
+    suffix = lead_file_suffix(lead, "current" if lead == 0 else state, bool(simulated.get("rtc")))
+    return label + suffix.replace("-", " ")
 
 
 def eval_setting_of(data: Mapping[str, Any]) -> tuple[Any, ...]:
