@@ -294,6 +294,25 @@ def test_the_execution_horizon_is_not_part_of_the_training_keys() -> None:
         assert changed["collect"] == default["collect"] and changed["train-teacher"] != default["train-teacher"]
 
 
+def test_the_lead_state_is_part_of_an_evals_key_only_where_a_lead_applies() -> None:
+    """In lockstep the lead state changes nothing: the eval key is the one it was before the field existed (the
+    eval section without it); under a latency a different lead state re-runs the eval."""
+    import hashlib
+    import json as json_module
+
+    from fodmp_cli.stages.stamps import EVAL_SECTIONS, eval_digest
+
+    lockstep = load_recipe(RECIPE)
+    before = lockstep.resolved()
+    before["eval"].pop("lead_state")
+    chosen = {name: before[name] if name == "eval" else before["horizon"]["act"] for name in sorted(EVAL_SECTIONS)}
+    assert eval_digest(lockstep) == hashlib.sha256(json_module.dumps(chosen, sort_keys=True).encode()).hexdigest()
+    assert eval_digest(load_recipe(RECIPE, ["eval.lead_state=predicted"])) == eval_digest(lockstep)
+    timed = load_recipe(RECIPE, ["eval.latency=40ms"])
+    assert eval_digest(load_recipe(RECIPE, ["eval.latency=40ms", "eval.lead_state=predicted"])) != eval_digest(timed)
+    assert eval_digest(timed) != eval_digest(lockstep)
+
+
 def test_stamps_carry_a_schema_and_a_newer_one_is_refused(tmp_path: Path) -> None:
     """A stamp without a schema (fodmp before stamps carried one) whose key is current counts as current; one
     written by a newer fodmp is refused by name instead of misread, and nothing is deleted."""

@@ -30,10 +30,10 @@ from fodmp_cli.stages.distill import distill
 from fodmp_cli.stages.evaluate import evaluate
 from fodmp_cli.stages.report import write_report
 from fodmp_cli.stages.stamps import (
-    EVAL_SECTIONS,
     _init_teacher_key,
     _key_view,
     _write_stamp,
+    eval_digest,
     read_stamp,
     stage_keys,
 )
@@ -190,11 +190,11 @@ def run_pipeline(recipe: Recipe, device: str = "auto", quiet: bool = False) -> d
     )
     record("distill", result, how)
     evals, reused = {}, []
-    eval_digest = recipe.section_digest(EVAL_SECTIONS)
+    evals_digest = eval_digest(recipe)
     for label, run_dir, upstream in (("teacher", teacher_dir, "train-teacher"), ("student", student_dir, "distill")):
         eval_path = run_dir / "eval.json"
         # Each policy's eval depends on that policy and the eval section only.
-        stamp_key = hashlib.sha256((keys[upstream] + eval_digest).encode()).hexdigest()
+        stamp_key = hashlib.sha256((keys[upstream] + evals_digest).encode()).hexdigest()
         previous = _read_json(eval_path)
         if previous is not None and previous.get("stage_key") == stamp_key:
             _log(f"eval {label}: up to date ({eval_path})", quiet)

@@ -31,6 +31,16 @@ STAGE_SECTIONS: dict[str, list[str]] = {
 EVAL_SECTIONS = ["eval", "horizon.act"]
 
 
+def eval_digest(recipe: Recipe) -> str:
+    """The eval sections' digest. In lockstep no lead applies, so ``eval.lead_state`` changes nothing there and is
+    left out: lockstep evals keep the keys they had before the field existed instead of re-running."""
+    resolved = recipe.resolved()
+    if str(resolved["eval"]["latency"]) == "0":
+        resolved = json.loads(json.dumps(resolved))
+        resolved["eval"].pop("lead_state", None)
+    return recipe.section_digest(EVAL_SECTIONS, resolved)
+
+
 def _input_files_digest(recipe: Recipe, stage: str) -> str:
     """Files a stage reads besides the recipe and earlier stages: distill's recorded plan inputs and initialising
     teacher, by content, so re-making them at the same path re-runs distill (a missing file leaves the key alone;
