@@ -24,9 +24,8 @@ from typing import Any
 from fodmp_cli.artifacts import atomic_write_json, file_sha256
 from fodmp_cli.errors import UserError
 from fodmp_cli.latency import LatencyModel, lead_file_suffix, parse_lead_state, parse_lead_ticks
-from fodmp_cli.reports import override_report_name
 from fodmp_cli.runtime.policy_file import read_policy_metadata, resolve_policy_path
-from fodmp_cli.stages.evaluate import evaluate
+from fodmp_cli.stages.evaluate import Execution, evaluate
 
 #: the paper's per-step inference times (Table I, ms), by method
 PAPER_MS = {"dp": 120.0, "manicm": 16.0, "mpd": 169.0, "fodmp": 17.0}
@@ -40,20 +39,16 @@ def _cached(
         report = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+    simulated = report.get("simulated_latency", {})
+    # The same lead rule as eval's report names tell rules apart (none applies in lockstep); reports from before
+    # the lead state was recorded were made under "predicted".
+    rule = lead_file_suffix(simulated.get("lead_setting", "auto"), simulated.get("lead_state", "predicted"), rtc)
     same = (
         report.get("model_sha256") == file_sha256(policy)
         and report.get("seeds") == seeds
-        and report.get("simulated_latency", {}).get("rtc") == rtc
-        and report.get("simulated_latency", {}).get("lead_setting", "auto") == lead
-        # reports from before the lead state was recorded were made under "predicted"; with no lead (lead 0,
-        # lockstep, or real-time chunking, which requests each chunk when due) every state rule executes the same
-        and (
-            lead == 0
-            or rtc
-            or model == "0"
-            or report.get("simulated_latency", {}).get("lead_state", "predicted") == lead_state
-        )
-        and (model == "measured" or report.get("simulated_latency", {}).get("model") == model)
+        and simulated.get("rtc") == rtc
+        and (model == "0" or rule == lead_file_suffix(lead, lead_state, rtc))
+        and (model == "measured" or simulated.get("model") == model)
     )
     return report if same else None
 
@@ -63,9 +58,7 @@ def one(run: Path, latency: str, rtc: bool, args: argparse.Namespace) -> dict[st
     policy = resolve_policy_path(run)
     seeds = [args.seed + i for i in range(args.episodes)]
     model = LatencyModel.parse(latency)
-    name = override_report_name(None, None, model.file_tag(), rtc)
-    if model.kind != "lockstep":  # another lead rule's reports sit beside the default rule's (eval's names)
-        name = name.removesuffix(".json") + lead_file_suffix(args.lead, args.lead_state, rtc) + ".json"
+    name = Execution(model, args.lead, rtc, args.lead_state).report_name(None, None)  # eval's own default name
     path = (run if run.is_dir() else run.parent) / name
     cached = model.kind != "scaled"
     report = _cached(path, policy, seeds, model.describe(), rtc, args.lead, args.lead_state) if cached else None

@@ -169,7 +169,8 @@ def parse_lead_state(text: str) -> Literal["current", "predicted"]:
 
 def lead_file_suffix(lead: int | str, lead_state: str, rtc: bool = False) -> str:
     """What an eval report's default name adds for a lead rule other than the default (``-lead0``,
-    ``-predicted``, ``-lead2-predicted``), so reports under different rules sit side by side. Real-time chunking
-    requests each chunk when due (its lead only sets how many steps it freezes), so no lead state applies to it."""
+    ``-predicted``, ``-lead2-predicted``), so reports under different rules sit side by side. With no lead (lead 0,
+    or real-time chunking, which requests each chunk when due: its lead only sets how many steps it freezes) every
+    lead state executes the same, so none is named."""
     suffix = "" if lead == "auto" else f"-lead{lead}"
-    return suffix + ("" if lead_state == "current" or rtc else f"-{lead_state}")
+    return suffix + ("" if lead_state == "current" or rtc or lead == 0 else f"-{lead_state}")

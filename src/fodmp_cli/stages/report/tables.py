@@ -76,8 +76,7 @@ def simulated_latency_of(data: Mapping[str, Any]) -> str:
         return label
     # Reports from before the lead state was recorded were made under "predicted".
     lead, state = simulated.get("lead_setting", "auto"), simulated.get("lead_state", "predicted")
-    suffix = lead_file_suffix(lead, "current" if lead == 0 else state, bool(simulated.get("rtc")))
-    return label + suffix.replace("-", " ")
+    return label + lead_file_suffix(lead, state, bool(simulated.get("rtc"))).replace("-", " ")
 
 
 def eval_setting_of(data: Mapping[str, Any]) -> tuple[Any, ...]:
