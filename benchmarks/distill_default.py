@@ -1,0 +1,204 @@
+"""A candidate distillation default measured the way issue 32 asks: on every task, paired with MPD (and DP) on
+the same held-out and fresh seeds, and averaged over the tasks.
+
+    python benchmarks/distill_default.py --candidate recipes/overlays/student-w384.yaml --label w384 \\
+        --tasks metaworld-reach metaworld-dial-turn pusht --baselines dp --out benchmarks/results/default-w384.json
+    python benchmarks/distill_default.py ... --dry-run        # the commands it would run, one per line
+
+For each task (a shipped recipe, ``recipes/TASK.yaml``) it runs, each step skipped when its output is up to date:
+
+1. ``fodmp run recipes/TASK.yaml --overlay CANDIDATE --set distill.run_dir=runs/{name}/student-LABEL``: the data,
+   the recipe's MPD teacher and the candidate's student (and whatever stages the candidate adds: a starting point,
+   the teacher's rollouts); the recipe's own student is not trained;
+2. with ``--baselines dp``, DP as ``benchmarks/paper_suite.py``'s dp family trains it, on the same data;
+3. ``fodmp eval RUN --episodes N --seed S`` for the candidate's student, MPD and each baseline on the held-out seeds
+   (``--held-out-seed``) and on fresh ones (``--fresh-seed``): 200 episodes per task, 300 on Push-T (``--episodes``
+   sets one count for all);
+4. every pairing of the student with MPD and each baseline (``benchmarks/paired.py``) and the task averages
+   (``benchmarks/task_average.py``), per seed set.
+
+Writes ``--out`` (JSON: every report, pairing and average, and each policy's plan p50 in its eval loop) and prints
+a markdown table. Interrupted, it resumes: finished stages and reports are kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from paired import compare, describe, load_report
+from paper_suite import FAMILIES, REPO, Job
+from task_average import average_gap
+
+#: episodes per seed set where a task needs more than the default to separate 5 points (issue 32's counts)
+EPISODES = {"pusht": 300}
+DEFAULT_EPISODES = 200
+
+
+def recipe_name(fodmp: str, task: str) -> str:
+    """The run name a task's recipe resolves to (its runs/{name})."""
+    out = subprocess.run(
+        [fodmp, "validate", str(REPO / "recipes" / f"{task}.yaml"), "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    return json.loads(out)["name"]
+
+
+def candidate_command(fodmp: str, task: str, candidate: Path, label: str) -> list[str]:
+    return [
+        fodmp, "run", str(REPO / "recipes" / f"{task}.yaml"), "--overlay", str(candidate),
+        "--set", f"distill.run_dir=runs/{{name}}/student-{label}",
+    ]  # fmt: skip
+
+
+def baseline_command(fodmp: str, task: str, family: str) -> list[str]:
+    """paper_suite's command for the family, without its run name, seed and demonstration count: the recipe's own,
+    so the baseline trains on the data the candidate's run collected."""
+    argv = Job(task=task, seed=0, demos=0, family=family).command(fodmp)
+    return argv[: argv.index("--set")]
+
+
+def eval_report(run: Path, episodes: int, seed: int) -> Path:
+    return run / f"eval-{episodes}-s{seed}.json"
+
+
+def eval_command(fodmp: str, run: Path, episodes: int, seed: int) -> list[str]:
+    return [fodmp, "eval", str(run), "--episodes", str(episodes), "--seed", str(seed),
+            "--out", str(eval_report(run, episodes, seed))]  # fmt: skip
+
+
+def up_to_date(report: Path, run: Path) -> bool:
+    """A report newer than the policy it evaluated (a retrained policy is evaluated again)."""
+    policy = run / "policy.safetensors"
+    return report.is_file() and policy.is_file() and report.stat().st_mtime >= policy.stat().st_mtime
+
+
+def plan_p50(report: dict[str, Any]) -> float | None:
+    return (report.get("latency_ms") or {}).get("p50")
+
+
+def execute(command: list[str], dry_run: bool) -> None:
+    print(shlex.join(command), file=sys.stdout if dry_run else sys.stderr, flush=True)
+    if dry_run:
+        return
+    code = subprocess.run(command, check=False).returncode
+    if code != 0:
+        raise SystemExit(f"exit {code}: {shlex.join(command)}")
+
+
+def summarize(rows: dict[str, dict[str, dict[str, Path]]], baselines: list[str]) -> dict[str, Any]:
+    """Pairings per task and seed set, and the task averages of the student against MPD and each baseline."""
+    result: dict[str, Any] = {"tasks": {}, "averages": {}}
+    seed_sets = sorted({s for task in rows.values() for s in task})
+    for task, by_set in rows.items():
+        result["tasks"][task] = {}
+        for seed_set, paths in by_set.items():
+            reports = {method: load_report(path) for method, path in paths.items()}
+            student = reports["fodmp"]
+            entry: dict[str, Any] = {
+                "reports": {method: str(path) for method, path in paths.items()},
+                "success": {method: r["success_rate"] for method, r in reports.items()},
+                "plan_p50_ms": {method: plan_p50(r) for method, r in reports.items()},
+                "paired": {},
+            }
+            for other in ["mpd", *baselines]:
+                entry["paired"][other] = {
+                    "a": describe(student, paths["fodmp"]),
+                    "b": describe(reports[other], paths[other]),
+                    **compare(student, reports[other]),
+                }
+            result["tasks"][task][seed_set] = entry
+    for seed_set in seed_sets:
+        having = [t for t in rows if seed_set in rows[t]]
+        result["averages"][seed_set] = {
+            other: average_gap([rows[t][seed_set]["fodmp"] for t in having], [rows[t][seed_set][other] for t in having])
+            for other in ["mpd", *baselines]
+        }
+    return result
+
+
+def markdown(result: dict[str, Any], baselines: list[str]) -> str:
+    others = ["mpd", *baselines]
+    lines = [
+        "| task | seeds | FODMP | " + " | ".join(o.upper() for o in others) + " | "
+        + " | ".join(f"FODMP - {o.upper()} (p)" for o in others) + " | plan p50 FODMP / MPD ms |",
+        "|---|---|---|" + "---|" * (2 * len(others) + 1),
+    ]  # fmt: skip
+    for task, by_set in result["tasks"].items():
+        for seed_set, entry in by_set.items():
+            s, p, lat = entry["success"], entry["paired"], entry["plan_p50_ms"]
+            gaps = [f"{100 * p[o]['success_difference']:+.1f} ({p[o]['mcnemar_exact_p']:.2g})" for o in others]
+            speed = f"{lat['fodmp']:.2f} / {lat['mpd']:.2f}" if lat["fodmp"] and lat["mpd"] else ""
+            lines.append(
+                f"| {task} | {seed_set} | {100 * s['fodmp']:.1f}% | "
+                + " | ".join(f"{100 * s[o]:.1f}%" for o in others) + " | " + " | ".join(gaps) + f" | {speed} |"
+            )  # fmt: skip
+    for seed_set, averages in result["averages"].items():
+        for other, avg in averages.items():
+            ci = avg["average_difference_ci95"]
+            ci_text = f" ({100 * ci[0]:+.2f} to {100 * ci[1]:+.2f})" if ci else ""
+            lines.append(
+                f"\n{avg['tasks']}-task average, {seed_set} seeds: FODMP {100 * avg['average_a']:.2f}% against "
+                f"{other.upper()} {100 * avg['average_b']:.2f}%, {100 * avg['average_difference']:+.2f} points{ci_text}"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--candidate", type=Path, required=True, help="overlay holding the candidate's distill")
+    parser.add_argument("--label", required=True, help="names the student's run directory: runs/NAME/student-LABEL")
+    parser.add_argument("--tasks", nargs="+", required=True, help="recipe names under recipes/")
+    parser.add_argument("--baselines", nargs="*", default=[], choices=["dp"], help="paper_suite families to pair with")
+    parser.add_argument("--episodes", type=int, help=f"per seed set (default {DEFAULT_EPISODES}, Push-T 300)")
+    parser.add_argument("--held-out-seed", type=int, default=1_000_000, help="first held-out seed (the evals')")
+    parser.add_argument("--fresh-seed", type=int, default=1_100_000, help="first fresh seed (none: --fresh-seed -1)")
+    parser.add_argument("--runs", type=Path, default=Path("runs"), help="where the recipes' runs/{name} lie")
+    parser.add_argument("--out", type=Path, help="write every report, pairing and average here as JSON")
+    parser.add_argument("--fodmp", default=str(Path(sys.executable).with_name("fodmp")), help="the fodmp command")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands and stop")
+    args = parser.parse_args()
+    missing = [t for t in args.tasks if not (REPO / "recipes" / f"{t}.yaml").is_file()]
+    if missing:
+        parser.error(f"no recipe recipes/<task>.yaml for: {', '.join(missing)}")
+    if not args.candidate.is_file():
+        parser.error(f"--candidate {args.candidate}: no such overlay file")
+    if not args.label.replace("-", "").isalnum():
+        parser.error(f"--label {args.label!r}: letters, digits and dashes only (it names a directory)")
+    seed_sets = {"held-out": args.held_out_seed, **({"fresh": args.fresh_seed} if args.fresh_seed >= 0 else {})}
+
+    rows: dict[str, dict[str, dict[str, Path]]] = {}
+    for task in args.tasks:
+        run = args.runs / recipe_name(args.fodmp, task)
+        execute(candidate_command(args.fodmp, task, args.candidate, args.label), args.dry_run)
+        dirs = {"fodmp": run / f"student-{args.label}", "mpd": run / "teacher"}
+        for family in args.baselines:
+            execute(baseline_command(args.fodmp, task, family), args.dry_run)
+            dirs[family] = run / FAMILIES[family][1][0]  # the family's teacher
+        episodes = args.episodes or EPISODES.get(task, DEFAULT_EPISODES)
+        for seed_set, seed in seed_sets.items():
+            for run_dir in dirs.values():
+                if not up_to_date(eval_report(run_dir, episodes, seed), run_dir):
+                    execute(eval_command(args.fodmp, run_dir, episodes, seed), args.dry_run)
+            rows.setdefault(task, {})[seed_set] = {m: eval_report(d, episodes, seed) for m, d in dirs.items()}
+    if args.dry_run:
+        return
+    result = {"candidate": str(args.candidate), "label": args.label, "seed_sets": seed_sets,
+              **summarize(rows, args.baselines)}  # fmt: skip
+    print(markdown(result, args.baselines))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.out}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
