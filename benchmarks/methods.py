@@ -24,8 +24,9 @@ from fodmp_cli.runtime.policy import resolve_act_steps
 from fodmp_cli.stages.collect import collect
 from fodmp_cli.stages.distill import distill
 from fodmp_cli.stages.evaluate import evaluate
-from fodmp_cli.stages.run import record_rollouts_stage, run_stage, train_init_teacher_stage
+from fodmp_cli.stages.runner import run_stage
 from fodmp_cli.stages.stamps import stage_keys
+from fodmp_cli.stages.student_inputs import record_rollouts_stage, train_init_teacher_stage
 from fodmp_cli.stages.teacher import train_teacher
 from table import markdown
 from table import row as report_row

@@ -23,7 +23,7 @@ from pathlib import Path
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.stages.collect import collect
 from fodmp_cli.stages.evaluate import evaluate
-from fodmp_cli.stages.run import run_stage
+from fodmp_cli.stages.runner import run_stage
 from fodmp_cli.stages.stamps import stage_keys
 from fodmp_cli.stages.teacher import train_teacher
 

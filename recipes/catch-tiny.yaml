@@ -14,6 +14,7 @@ teacher:
     width: 64
     depth: 1
 distill:
+  endpoint_weight: 0.0  # Algorithm 1's loss alone: no rollouts stage in a seconds-long smoke run
   steps: 30
   batch_size: 32
   checkpoint_every: 15

@@ -6,9 +6,3 @@ env:
 teacher:
   # Dropout 0.05: MPD 99.5% against 93.5% without it on 200 choosing seeds (docs/results.md).
   network: {kind: mlp, width: 512, depth: 3, dropout: 0.05}
-distill:
-  # The teacher's shape without its dropout, and the endpoint term at 60 of the teacher's own closed-loop
-  # episodes, which `fodmp run` records as a stage before distill (docs/results.md).
-  network: {kind: mlp, width: 512, depth: 3, dropout: 0.0}
-  endpoint_weight: 1.0
-  endpoint_rollouts: {episodes: 60, seed: 1200000}

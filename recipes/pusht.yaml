@@ -25,6 +25,3 @@ teacher:
   sampler_steps: 10
 distill:
   steps: 9000
-  network: {kind: mlp, width: 512, depth: 3, dropout: 0.0}
-  endpoint_weight: 1.0
-  endpoint_obs_noise: 0.1

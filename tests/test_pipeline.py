@@ -22,7 +22,7 @@ from fodmp_cli.runtime.policy import Policy
 from fodmp_cli.runtime.policy_file import read_policy_metadata
 from fodmp_cli.stages.distill import _initialise_from
 from fodmp_cli.stages.metadata import student_model_meta
-from fodmp_cli.stages.run import run_stage
+from fodmp_cli.stages.runner import run_stage
 from fodmp_cli.stages.stamps import _stamp_path, read_stamp, stage_keys
 
 RECIPE = str(REPO / "recipes" / "metaworld-reach-tiny.yaml")
@@ -429,10 +429,21 @@ def test_run_records_the_teachers_rollouts_for_the_endpoint_term(
     ):
         assert main(["run", RECIPE, *args, *set_args(*extra), "--quiet"]) == 2
         assert message in capsys.readouterr().err
-    # `fodmp distill` alone reads the recorded file, and names what records it where there is none.
+    # `fodmp distill` alone records them where there are none, as the stage fodmp run has, and reads them.
     elsewhere = ["--set", "distill.endpoint_rollouts.run_dir=runs/none"]
-    assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x", "--quiet"]) == 2
-    assert "are not recorded yet: `fodmp run RECIPE` records them" in capsys.readouterr().err
+    assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x-rollouts", "--quiet"]) == 0
+    assert read_stamp(Path("runs/none"))["complete"] and Path("runs/none/plan-inputs.safetensors").exists()
+    recorded = read_policy_metadata(Path("runs/x-rollouts/policy.safetensors"))["endpoint_observations"]
+    assert recorded["path"] == "runs/none/plan-inputs.safetensors"
+    # ... and names what records them where --data keeps it from recording (the rollouts follow the recipe's data).
+    elsewhere = [
+        "--set",
+        "distill.endpoint_rollouts.run_dir=runs/none2",
+        "--data",
+        "runs/metaworld-reach-tiny/data.zarr",
+    ]
+    assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x2", "--quiet"]) == 2
+    assert "are not recorded yet: `fodmp run RECIPE` or `fodmp distill RECIPE`" in capsys.readouterr().err
 
 
 def test_run_trains_the_students_starting_point(
@@ -489,24 +500,35 @@ def test_run_trains_the_students_starting_point(
     ):
         assert main(["run", RECIPE, *args, *set_args(*extra), "--quiet"]) == 2
         assert message in capsys.readouterr().err
-    # `fodmp distill` alone reads the trained starting point, and names what trains it where there is none.
+    # `fodmp distill` alone trains the starting point where there is none, as the stage fodmp run has.
     elsewhere = ["--set", "distill.init_teacher.run_dir=runs/none"]
-    assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x", "--quiet"]) == 2
-    assert "is not trained yet: `fodmp run RECIPE` trains it" in capsys.readouterr().err
-    assert not Path("runs/x").exists()
+    assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x", "--quiet"]) == 0
+    assert read_stamp(Path("runs/none"))["complete"] and Path("runs/none/policy.safetensors").exists()
+    assert (
+        read_policy_metadata(Path("runs/x/policy.safetensors"))["init_from"]["path"] == "runs/none/policy.safetensors"
+    )
+    # With --data (the starting point trains on the recipe's data) it names what trains it, and writes nothing.
+    elsewhere = ["--set", "distill.init_teacher.run_dir=runs/none2", "--data", "runs/metaworld-reach-tiny/data.zarr"]
+    assert main(["distill", RECIPE, *args, *elsewhere, "--out", "runs/x2", "--quiet"]) == 2
+    assert "is not trained yet: `fodmp run RECIPE` or `fodmp distill RECIPE`" in capsys.readouterr().err
+    assert not Path("runs/x2").exists()
     # ... and refuses one its stamp says is stale (trained for steps=6, asked for 5) or unfinished; where `fodmp run`
     # did not make it (no stamp) it is taken as it is, as init_from would be.
-    assert main(["distill", RECIPE, *args, "--out", "runs/x", "--quiet"]) == 2
+    data = ["--data", "runs/metaworld-reach-tiny/data.zarr"]
+    assert main(["distill", RECIPE, *args, *data, "--out", "runs/x2", "--quiet"]) == 2
     assert "stamp says it was trained for other settings" in capsys.readouterr().err
-    assert main(["distill", RECIPE, *more, "--out", "runs/y", "--quiet"]) == 0  # the stamp's own settings
+    assert main(["distill", RECIPE, *more, *data, "--out", "runs/y", "--quiet"]) == 0  # the stamp's own settings
     stamp = _stamp_path(init_policy.parent)
     stamp.write_text(json.dumps({**json.loads(stamp.read_text()), "complete": False}))
-    assert main(["distill", RECIPE, *more, "--out", "runs/x", "--quiet"]) == 2
+    assert main(["distill", RECIPE, *more, *data, "--out", "runs/x2", "--quiet"]) == 2
     assert "its training did not finish" in capsys.readouterr().err
-    assert not Path("runs/x").exists()
+    assert not Path("runs/x2").exists()
+    # Without --data, `fodmp distill` resumes the unfinished starting point as fodmp run would, then distils.
+    assert main(["distill", RECIPE, *more, "--out", "runs/x3", "--quiet"]) == 0
+    assert read_stamp(init_policy.parent)["complete"]
     stamp.unlink()
-    assert main(["distill", RECIPE, *args, "--out", "runs/x", "--quiet"]) == 0
-    assert read_policy_metadata(Path("runs/x/policy.safetensors"))["initialisation"] == "init_teacher"
+    assert main(["distill", RECIPE, *args, *data, "--out", "runs/x4", "--quiet"]) == 0
+    assert read_policy_metadata(Path("runs/x4/policy.safetensors"))["initialisation"] == "init_teacher"
 
 
 def test_init_teacher_fields_equal_to_the_teachers_train_the_same_starting_point() -> None:

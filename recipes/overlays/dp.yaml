@@ -5,6 +5,7 @@ teacher:
   run_dir: runs/{name}/dp
 distill:
   run_dir: runs/{name}/manicm
+  network: null  # ManiCM distils into the teacher's own network and weights
   endpoint_weight: 0.0
   endpoint_obs_noise: 0.0
   endpoint_rollouts: null

@@ -33,8 +33,11 @@ def distill_command(
     # Imported when the command runs, so starting another command never loads this one's dependencies.
     from fodmp_cli.recipe import load_recipe
     from fodmp_cli.stages.distill import distill
+    from fodmp_cli.stages.student_inputs import prepare_student_inputs
 
     loaded = load_recipe(recipe, overrides or [], overlays or [])
+    if data is None:  # the starting point trains on the recipe's data: with --data, it must exist already
+        prepare_student_inputs(loaded, teacher or loaded.path(loaded.teacher.run_dir), device, quiet)
     summary = distill(
         loaded, teacher_dir=teacher, data_path=data, out=out, steps=steps, resume=resume, device=device, quiet=quiet
     )

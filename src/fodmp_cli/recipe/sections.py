@@ -16,7 +16,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from fodmp_cli.api import PluginConfig
 from fodmp_cli.errors import UserError
@@ -40,6 +40,14 @@ class Section(BaseModel):
 def _seeds_fit(name: str, first: int, count: int) -> None:
     if first + count - 1 > MAX_SEED:
         raise ValueError(f"{name} seeds {first}..{first + count - 1} pass {MAX_SEED} (seeds are 32-bit)")
+
+
+#: the default student's widest network (docs/results.md, "One distillation default"): at batch 1 a plan is mostly
+#: the time to stream the student's weights from memory, and a 384-wide MLP's (3.4 MB) plans over 10x faster than a
+#: 512-wide teacher's ten calls in the eval loop, where the 512-wide student's plans are 4-8x faster
+DEFAULT_STUDENT_WIDTH = 384
+#: the endpoint term's weight in a recipe that leaves it unset (the default student)
+DEFAULT_ENDPOINT_WEIGHT = 1.0
 
 
 # ------------------------------------------------------------------------------------------------
@@ -295,8 +303,9 @@ class DistillSection(Section):
         ge=0.0,
         description="weight of a term added to the consistency loss: the student's one-step plan from trajectory "
         "noise z against the frozen teacher's full sampler run from the same z (direct distillation of the teacher's "
-        "noise-to-plan map, Luhman & Luhman 2021). 0 (default): Algorithm 1's loss only. Touch it where the one-step "
-        "student trails the teacher; about 2.5x the time per step",
+        "noise-to-plan map, Luhman & Luhman 2021), at the states endpoint_rollouts records. Unset in a recipe: 1 "
+        "(0 where an experimental variant rules the term out); 0: Algorithm 1's loss only (the ManiCM-style "
+        "baseline), about 2.5x faster per step",
     )
     consistency_weight: float = Field(
         1.0,
@@ -317,15 +326,17 @@ class DistillSection(Section):
     )
     endpoint_rollouts: RolloutsSection | None = Field(
         None,
-        description="`fodmp run` records the teacher's own closed-loop plan inputs as a stage before distill, and "
-        "the endpoint term draws its states from them (helped reach and door-open). None (default): no such stage",
+        description="the teacher's own closed-loop plan inputs, recorded as a stage before distill, where the "
+        "endpoint term draws its states. Unset (with endpoint_weight > 0 and no endpoint_observations): 60 "
+        "episodes from seed 1200000 into teacher.run_dir + '-rollouts'; null: the training batch's own states",
     )
     network: NetworkSection | None = Field(
         None,
         description="the student's own network: a smaller student plans faster, since at batch 1 a forward is the "
-        "time to stream its weights from memory. One of another shape than the teacher's starts from a fresh "
-        "initialisation (or from init_from / init_teacher); one that differs only in dropout from the teacher's "
-        "weights. None (default): the teacher's network and weights, as Algorithm 1 initialises the student",
+        f"time to stream its weights from memory. Unset: the teacher's network at most {DEFAULT_STUDENT_WIDTH} wide, "
+        "without dropout, started from init_teacher where that is narrower than the teacher. One of another shape "
+        "than the teacher's starts from init_from / init_teacher (or afresh); one that differs only in dropout from "
+        "the teacher's weights. null: the teacher's network and weights, as Algorithm 1 initialises the student",
     )
     init_from: str | None = Field(
         None,
@@ -334,8 +345,9 @@ class DistillSection(Section):
     )
     init_teacher: InitTeacherSection | None = Field(
         None,
-        description="`fodmp run` trains the student's starting point as a stage before distill: a teacher of "
-        "`network`'s shape on the same data, which then initialises the student as init_from would",
+        description="the student's starting point, trained as a stage before distill: a teacher of `network`'s "
+        "shape on the same data, which then initialises the student as init_from would. Unset: one at "
+        "teacher.run_dir + '-init' where the default student is narrower than the teacher and init_from is unset",
     )
     experimental: ExperimentalDistillSection = ExperimentalDistillSection()
 
@@ -466,6 +478,43 @@ class Recipe(Section):
     serve: ServeSection = ServeSection()
 
     _env_config: PluginConfig | None = PrivateAttr(None)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_student(cls, data: Any) -> Any:
+        """The distill fields a recipe leaves unset take the default student's values here, where the teacher's
+        network is known, so every reader after it (stage keys, `fodmp validate`, a policy's metadata) sees them:
+        a student at most DEFAULT_STUDENT_WIDTH wide, started from a teacher of its own shape, with the endpoint
+        term at the teacher's own closed-loop states (docs/results.md, "One distillation default")."""
+        if not isinstance(data, dict):
+            return data
+        distill = data.get("distill", {})
+        if isinstance(distill, BaseModel):
+            distill = distill.model_dump(mode="json", exclude_unset=True)
+        if not isinstance(distill, dict):
+            return data
+        distill = dict(distill)
+        try:
+            teacher = TeacherSection.model_validate(data.get("teacher", {}))
+        except ValidationError:
+            return data  # the section's own validation names what is wrong
+        if "endpoint_weight" not in distill:
+            try:  # the term, where the section takes it (an ablation of Algorithm 1's inputs may rule it out)
+                DistillSection.model_validate({**distill, "endpoint_weight": DEFAULT_ENDPOINT_WEIGHT})
+                distill["endpoint_weight"] = DEFAULT_ENDPOINT_WEIGHT
+            except ValidationError:
+                pass
+        weight = distill.get("endpoint_weight")
+        weight = weight if isinstance(weight, int | float) else 0.0
+        if "network" not in distill and teacher.network.width > DEFAULT_STUDENT_WIDTH:
+            narrowed = {**teacher.network.model_dump(mode="json"), "width": DEFAULT_STUDENT_WIDTH, "dropout": 0.0}
+            distill["network"] = narrowed
+            if "init_teacher" not in distill and distill.get("init_from") is None:
+                # beside the teacher's run directory, so a suite's {task} paths keep each task's apart
+                distill["init_teacher"] = {"run_dir": f"{teacher.run_dir}-init"}
+        if "endpoint_rollouts" not in distill and distill.get("endpoint_observations") is None and weight > 0:
+            distill["endpoint_rollouts"] = {"run_dir": f"{teacher.run_dir}-rollouts"}
+        return {**data, "distill": distill}
 
     @model_validator(mode="after")
     def _outputs_apart(self) -> Recipe:

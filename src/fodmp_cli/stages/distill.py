@@ -62,7 +62,7 @@ def _endpoint_pool(
     if rollouts is not None and not path.exists():
         raise UserError(
             f"{path}: the teacher's rollouts (distill.endpoint_rollouts) are not recorded yet: `fodmp run RECIPE` "
-            "records them as a stage before distill"
+            "or `fodmp distill RECIPE` (without --data) records them as a stage before distill"
         )
     raw, meta = load_plan_inputs(path, int(model["obs_steps"]), int(model["obs_dim"]), int(model["dof"]))
     recorded, wanted = meta.get("env") or {}, teacher_meta["env"]
@@ -153,7 +153,7 @@ def distill(
         if not init_dir.exists():
             raise UserError(
                 f"{init_dir}: the student's starting point (distill.init_teacher) is not trained yet: `fodmp run "
-                "RECIPE` trains it as a stage before distill"
+                "RECIPE` or `fodmp distill RECIPE` (without --data) trains it as a stage before distill"
             )
         stale = init_teacher_staleness(recipe)
         if stale is not None:

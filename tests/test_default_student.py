@@ -1,0 +1,61 @@
+"""The default student (issue 32): what a recipe that says nothing about distillation gets, and that the stage keys
+see the change, so a run of an unchanged older recipe re-distils instead of mixing old and new."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from conftest import REPO
+from fodmp_cli.recipe import load_recipe
+from fodmp_cli.recipe.sections import DEFAULT_STUDENT_WIDTH
+from fodmp_cli.stages.stamps import stage_keys
+
+REACH = REPO / "recipes" / "metaworld-reach.yaml"
+#: the distill fields' meaning before the default student: the teacher's network and weights, Algorithm 1 alone
+OLD_DEFAULTS = ["distill.network=null", "distill.endpoint_weight=0", "distill.endpoint_rollouts=null"]
+
+
+def test_a_wide_teachers_student_is_narrowed_started_from_its_shape_and_taught_at_closed_loop_states() -> None:
+    recipe = load_recipe(REACH)
+    distill, teacher = recipe.distill, recipe.teacher
+    assert teacher.network.width == 512 and distill.network is not None
+    assert distill.network.width == DEFAULT_STUDENT_WIDTH and distill.network.depth == teacher.network.depth
+    assert distill.network.kind == teacher.network.kind and distill.network.dropout == 0.0
+    assert distill.init_teacher is not None and distill.init_teacher.run_dir == "runs/{name}/teacher-init"
+    assert distill.init_path == "runs/{name}/teacher-init"
+    assert distill.endpoint_weight == 1.0 and distill.endpoint_obs_noise == 0.0
+    assert distill.endpoint_rollouts is not None and distill.endpoint_rollouts.run_dir == "runs/{name}/teacher-rollouts"
+    assert distill.endpoint_rollouts.episodes == 60
+
+
+def test_what_a_recipe_says_is_kept() -> None:
+    narrow = load_recipe(REPO / "recipes" / "metaworld-reach-small.yaml")  # a 256-wide teacher: its own network
+    assert narrow.distill.network is None and narrow.distill.init_teacher is None
+    kept = load_recipe(REACH, ["distill.network=null"])  # null: the teacher's network and weights
+    assert kept.distill.network is None and kept.distill.init_teacher is None
+    plain = load_recipe(REACH, ["distill.endpoint_weight=0"])
+    assert plain.distill.endpoint_rollouts is None
+    mine = load_recipe(REACH, ["distill.init_from=runs/x/teacher-w384"])
+    assert mine.distill.init_teacher is None and mine.distill.init_path == "runs/x/teacher-w384"
+    fresh = load_recipe(REACH, ["distill.init_teacher=null"])
+    assert fresh.distill.network.width == DEFAULT_STUDENT_WIDTH and fresh.distill.init_path is None
+    ablation = load_recipe(REACH, ["distill.experimental.paper_top_input=teacher_estimate"])
+    assert ablation.distill.endpoint_weight == 0.0 and ablation.distill.endpoint_rollouts is None
+
+
+def test_the_baselines_student_is_the_teachers_own_network_without_the_endpoint_term() -> None:
+    dp = load_recipe(REACH, overlays=[REPO / "recipes" / "overlays" / "dp.yaml"])
+    assert dp.decoder.name == "chunk" and dp.distill.network is None and dp.distill.init_teacher is None
+    assert dp.distill.endpoint_weight == 0.0 and dp.distill.endpoint_rollouts is None
+
+
+def test_a_suites_stages_lie_beside_each_tasks_teacher() -> None:
+    suite = load_recipe(REPO / "recipes" / "metaworld-medium.yaml")
+    assert suite.distill.init_teacher.run_dir == "runs/{name}/{task}/teacher-init"
+    assert suite.distill.endpoint_rollouts.run_dir == "runs/{name}/{task}/teacher-rollouts"
+
+
+def test_an_unchanged_older_recipe_re_distils_and_keeps_its_data_and_teacher(tmp_path: Path) -> None:
+    new, old = stage_keys(load_recipe(REACH)), stage_keys(load_recipe(REACH, OLD_DEFAULTS))
+    assert new["collect"] == old["collect"] and new["train-teacher"] == old["train-teacher"]
+    assert new["distill"] != old["distill"]
