@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from fodmp_cli.data.windows import Windows
+from fodmp_cli.data.windows import Windows, within_episode_spread
 from fodmp_cli.models.denoiser import build_denoiser
 from fodmp_cli.models.diffusion import geometric_sigmas, ode_step, sample_ode
 from fodmp_cli.models.student import build_student, decoder_noise_basis
@@ -618,3 +618,42 @@ def test_endpoint_term_draws_its_states_from_recorded_plan_inputs() -> None:
     torch.testing.assert_close(obs[16:], batch["endpoint_obs"])
     torch.testing.assert_close(y0[16:], batch["endpoint_y0"])
     torch.testing.assert_close(dy0[16:], batch["endpoint_dy0"])
+
+
+def test_the_within_episode_spread_is_zero_for_what_stays_put_within_an_episode() -> None:
+    # Two episodes of 4 steps: dimension 0 a per-episode constant (a goal), dimension 1 moving by +-1 around its mean.
+    newest = torch.tensor([[3.0, 0.0], [3.0, 2.0], [3.0, 0.0], [3.0, 2.0], [-5.0, 1.0], [-5.0, 3.0], [-5.0, 1.0],
+                           [-5.0, 3.0]])  # fmt: skip
+    obs = torch.stack([torch.zeros_like(newest), newest], dim=1)  # [N, T_obs 2, O]: the spread reads the newest
+    traj = torch.zeros(8, 3, 1)
+    windows = Windows(
+        obs=obs, traj=traj, y0=torch.zeros(8, 1), dy0=torch.zeros(8, 1), episode=torch.tensor([0] * 4 + [1] * 4)
+    )
+    torch.testing.assert_close(within_episode_spread(windows), torch.tensor([0.0, 1.0]))
+
+
+def test_motion_scaled_jitter_leaves_still_dimensions_alone_and_moves_the_others_by_their_spread() -> None:
+    torch.manual_seed(0)
+    meta = model_meta("paper")
+    meta["student"]["top_noise_projection"] = True
+    teacher = build_denoiser(meta).eval()
+    windows = bimodal_windows(64, torch.Generator().manual_seed(0))
+    moving = torch.linspace(-1.0, 1.0, len(windows)).view(-1, 1, 1).expand_as(windows.obs).clone()
+    windows.obs = moving  # one dimension, moving within the one episode
+    sampler = {"solver": "euler", "steps": 2, "sigma_min": 0.05, "sigma_max": 5.0}
+
+    def task(scale: str, obs: torch.Tensor) -> ConsistencyDistillationTask:
+        windows.obs = obs
+        cfg = DistillSection(grid_size=4, endpoint_weight=1.0, endpoint_obs_noise=0.5, endpoint_obs_noise_scale=scale)
+        return ConsistencyDistillationTask(windows, None, teacher, cfg, sampler)
+
+    spread = float(within_episode_spread(windows))
+    assert spread == pytest.approx(0.58, abs=0.01)  # the std of a uniform ramp over [-1, 1]
+    assert float(task("motion", moving).obs_jitter) == pytest.approx(0.5 * spread)
+    assert float(task("uniform", moving).obs_jitter) == 0.5
+    still = task("motion", torch.full_like(moving, 0.3))  # a goal: the same all episode long
+    batch = still.sample_batch(torch.Generator().manual_seed(1), 16, torch.device("cpu"))
+    end, _, _ = still._endpoint_inputs(build_student(meta), batch, torch.Generator().manual_seed(2))
+    torch.testing.assert_close(end["obs"], batch["obs"])
+    with pytest.raises(ValueError, match="set endpoint_obs_noise > 0"):
+        DistillSection(endpoint_weight=1.0, endpoint_obs_noise_scale="motion")

@@ -551,6 +551,16 @@ def test_the_data_and_teacher_keys_are_the_ones_stamped_before_distill_had_an_ex
     assert keys["distill"] != "15c381e97a28c1ae3b6e3077e1c974dbea19d805fccb61e6ab2f6e89b4a03450"
 
 
+def test_the_jitters_scale_keys_distill_only_where_it_is_not_the_default() -> None:
+    """endpoint_obs_noise_scale came after runs were stamped: at its default (what they did) it leaves every key as
+    it was, so they stay current; motion re-distils and leaves the data and the teacher alone."""
+    jitter = ["distill.endpoint_weight=1.0", "distill.endpoint_obs_noise=0.5"]
+    keys = stage_keys(load_recipe(RECIPE, jitter))
+    assert stage_keys(load_recipe(RECIPE, [*jitter, "distill.endpoint_obs_noise_scale=uniform"])) == keys
+    motion = stage_keys(load_recipe(RECIPE, [*jitter, "distill.endpoint_obs_noise_scale=motion"]))
+    assert motion["train-teacher"] == keys["train-teacher"] and motion["distill"] != keys["distill"]
+
+
 def test_the_rollouts_worker_count_is_no_part_of_the_keys() -> None:
     rollouts = ["distill.endpoint_weight=1.0", "distill.endpoint_rollouts.episodes=3"]
     keys = stage_keys(load_recipe(RECIPE, rollouts))

@@ -55,6 +55,14 @@ class Windows:
         return {"obs": self.obs[index], "traj": self.traj[index], "y0": self.y0[index], "dy0": self.dy0[index]}
 
 
+def within_episode_spread(windows: Windows) -> torch.Tensor:
+    """``[O]``: each observation dimension's std along an episode, averaged over the episodes (each step is the
+    newest observation of one window); 0 for a dimension that stays put within every episode."""
+    newest = windows.obs[:, -1, :].to(torch.float64)
+    spreads = [newest[windows.episode == e].std(dim=0, correction=0) for e in torch.unique(windows.episode)]
+    return torch.stack(spreads).mean(dim=0).to(windows.obs.dtype)
+
+
 def initial_conditions(
     traj: np.ndarray, init_pos: np.ndarray, init_vel: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -310,6 +310,13 @@ class DistillSection(Section):
         description="std of Gaussian jitter on the endpoint term's normalized observations, so the map is taught "
         "near the demonstrations too (helped Push-T and dial-turn; cost reach 20 points, whose goal is observed)",
     )
+    endpoint_obs_noise_scale: Literal["uniform", "motion"] = Field(
+        "uniform",
+        description="what endpoint_obs_noise is in: uniform (default), one std for every normalized observation "
+        "dimension; motion, a multiple of each dimension's own spread within an episode of the training data (its "
+        "std along the episode, averaged over episodes), so what stays put within an episode (a goal, a task "
+        "parameter) is not jittered and what moves is jittered as far as it moves",
+    )
     endpoint_observations: str | None = Field(
         None,
         description="plan-inputs file (`fodmp eval TEACHER --record-inputs FILE`, seeds apart from the eval's) whose "
@@ -362,6 +369,8 @@ class DistillSection(Section):
                 f"consistency_weight {self.consistency_weight} weighs Algorithm 1's loss against the endpoint term; "
                 "with endpoint_weight 0 it would only rescale the loss: set endpoint_weight > 0 or leave it at 1"
             )
+        if self.endpoint_obs_noise_scale == "motion" and self.endpoint_obs_noise <= 0:
+            raise ValueError("endpoint_obs_noise_scale motion scales endpoint_obs_noise: set endpoint_obs_noise > 0")
         if (self.endpoint_obs_noise > 0 or self.endpoint_observations_file) and self.endpoint_weight <= 0:
             raise ValueError("endpoint_obs_noise, endpoint_observations and endpoint_rollouts need endpoint_weight > 0")
         exp = self.experimental

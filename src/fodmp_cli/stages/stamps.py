@@ -64,17 +64,21 @@ def stage_keys(recipe: Recipe) -> dict[str, str]:
 
 #: dotted fields no output depends on (how many processes did the work), left out of every key
 _NOT_IN_KEYS = ("distill.endpoint_rollouts.workers",)
+#: fields added after runs were stamped, left out of the keys while at their default (which is what those runs did),
+#: so the runs stay current
+_NEWER_FIELDS_AT_DEFAULT = {"distill.endpoint_obs_noise_scale": "uniform"}
 
 
 def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
-    """The resolved recipe as the stage keys read it: without the fields of :data:`_NOT_IN_KEYS`."""
+    """The resolved recipe as the stage keys read it: without the fields of :data:`_NOT_IN_KEYS`, nor those of
+    :data:`_NEWER_FIELDS_AT_DEFAULT` where they hold their default."""
     view = json.loads(json.dumps(resolved))
-    for dotted in _NOT_IN_KEYS:
+    for dotted in (*_NOT_IN_KEYS, *_NEWER_FIELDS_AT_DEFAULT):
         *parents, last = dotted.split(".")
         node: Any = view
         for part in parents:
             node = node.get(part) if isinstance(node, dict) else None
-        if isinstance(node, dict):
+        if isinstance(node, dict) and (dotted in _NOT_IN_KEYS or node.get(last) == _NEWER_FIELDS_AT_DEFAULT[dotted]):
             node.pop(last, None)
     return view
 

@@ -8,6 +8,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from fodmp_cli.data.windows import within_episode_spread
 from fodmp_cli.models.denoiser import TrajectoryDenoiser
 from fodmp_cli.models.diffusion import karras_sigmas, ode_step, sampler_sigmas
 from fodmp_cli.models.student import ConsistencyStudent
@@ -63,6 +64,12 @@ class ConsistencyDistillationTask:
         self.teacher_sigmas = sampler_sigmas(teacher_sampler) if teacher_sampler is not None else None
         # endpoint_observations: normalized obs/y0/dy0 the endpoint term draws from instead of the batch's.
         self.endpoint_pool = endpoint_pool
+        # The endpoint term's observation jitter: one std, or a multiple of each dimension's within-episode spread.
+        self.obs_jitter = (
+            cfg.endpoint_obs_noise * within_episode_spread(train_windows)
+            if cfg.endpoint_obs_noise_scale == "motion"
+            else torch.tensor(cfg.endpoint_obs_noise)
+        )
         if cfg.endpoint_weight > 0 and teacher_sampler is None:
             raise ValueError("distill.endpoint_weight needs the teacher's sampler settings")
 
@@ -200,7 +207,7 @@ class ConsistencyDistillationTask:
         end = {k: batch.get(f"endpoint_{k}", batch[k]) for k in ("obs", "y0", "dy0")}
         if cfg.endpoint_obs_noise > 0:
             jitter = torch.randn(batch["obs"].shape, generator=generator).to(batch["obs"])
-            end["obs"] = end["obs"] + cfg.endpoint_obs_noise * jitter
+            end["obs"] = end["obs"] + self.obs_jitter.to(jitter) * jitter
         with torch.no_grad():
             plan = self._teacher_plan(end, end_noise)
             end_in = self._top_input(student, end_noise, student.decoder.num_params, generator)
