@@ -34,7 +34,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from paired import compare, describe, load_report
 from paper_suite import FAMILIES, REPO, Job
-from task_average import average_gap
+from task_average import average_of
 
 #: episodes per seed set where a task needs more than the default to separate 5 points (issue 32's counts)
 EPISODES = {"pusht": 300}
@@ -118,8 +118,9 @@ def summarize(rows: dict[str, dict[str, dict[str, Path]]], baselines: list[str])
             result["tasks"][task][seed_set] = entry
     for seed_set in seed_sets:
         having = [t for t in rows if seed_set in rows[t]]
+        # From the pairings above, by the script's task names: a report need not name its task (catch's do not).
         result["averages"][seed_set] = {
-            other: average_gap([rows[t][seed_set]["fodmp"] for t in having], [rows[t][seed_set][other] for t in having])
+            other: average_of([{"task": t, **result["tasks"][t][seed_set]["paired"][other]} for t in having])
             for other in ["mpd", *baselines]
         }
     return result

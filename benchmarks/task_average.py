@@ -62,17 +62,16 @@ def average_gap(paths_a: list[Path], paths_b: list[Path]) -> dict[str, Any]:
             stats = compare(report_a, report_b)
         except ReportError as exc:
             raise ReportError(f"{path_a} and {path_b}: {exc}") from None
-        variance = paired_variance(stats["only_a"], stats["only_b"], stats["seeds"])
         tasks.append(
-            {
-                "env": task[0],
-                "task": task[1],
-                "a": describe(report_a, path_a),
-                "b": describe(report_b, path_b),
-                **stats,
-                "variance": variance,
-            }
+            {"env": task[0], "task": task[1], "a": describe(report_a, path_a), "b": describe(report_b, path_b), **stats}
         )
+    return average_of(tasks)
+
+
+def average_of(tasks: list[dict[str, Any]]) -> dict[str, Any]:
+    """The equal-weight average of per-task paired comparisons (:func:`paired.compare`'s statistics), each task's
+    variance from its discordant seeds; returns them under ``per_task`` with their variances."""
+    tasks = [{**t, "variance": paired_variance(t["only_a"], t["only_b"], t["seeds"])} for t in tasks]
     count = len(tasks)
     gap = sum(t["success_difference"] for t in tasks) / count
     se = math.sqrt(sum(t["variance"] for t in tasks)) / count

@@ -37,8 +37,11 @@ def recipe_of(argv: list[str]) -> object:
     return load_recipe(Path(file), overrides=sets, overlays=[Path(o) for o in overlays])
 
 
-def test_the_candidate_and_the_baseline_share_the_recipes_data_and_teacher() -> None:
-    commands = dry_run("--label", "w256", "--tasks", "metaworld-reach", "pusht", "--baselines", "dp")
+def test_the_candidate_and_the_baseline_share_the_recipes_data_and_teacher(tmp_path: Path) -> None:
+    runs_dir = str(tmp_path / "runs")  # no report there yet: every eval is to run
+    commands = dry_run(
+        "--label", "w256", "--tasks", "metaworld-reach", "pusht", "--baselines", "dp", "--runs", runs_dir
+    )
     runs = [c for c in commands if c[1] == "run"]
     evals = [c for c in commands if c[1] == "eval"]
     assert len(runs) == 4 and len(evals) == 2 * 2 * 3  # two tasks; three policies on two seed sets each
@@ -50,7 +53,7 @@ def test_the_candidate_and_the_baseline_share_the_recipes_data_and_teacher() -> 
         assert cand.distill.run_dir == "runs/{name}/student-w256" != own.distill.run_dir
         assert cand.distill.network.width == 256 and base.decoder.name == "chunk"
     assert runs[3][2].endswith("pusht-dp.yaml")  # Push-T's DP is its own recipe, as paper_suite trains it
-    pusht = [c for c in evals if "runs/pusht/" in c[2]]
+    pusht = [c for c in evals if f"{runs_dir}/pusht/" in c[2]]
     assert {c[c.index("--episodes") + 1] for c in pusht} == {"300"}
     assert {c[c.index("--seed") + 1] for c in evals} == {"1000000", "1100000"}
     assert {Path(c[2]).name for c in evals} == {"student-w256", "teacher", "dp"}
