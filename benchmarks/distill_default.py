@@ -33,7 +33,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from paired import compare, describe, load_report
-from paper_suite import FAMILIES, REPO, Job
+from paper_suite import FAMILIES, REPO, Job, add_run_arguments, check_tasks
 from task_average import average_of
 
 #: episodes per seed set where a task needs more than the default to separate 5 points (issue 32's counts)
@@ -157,19 +157,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--candidate", type=Path, required=True, help="overlay holding the candidate's distill")
     parser.add_argument("--label", required=True, help="names the student's run directory: runs/NAME/student-LABEL")
-    parser.add_argument("--tasks", nargs="+", required=True, help="recipe names under recipes/")
+    add_run_arguments(parser)
     parser.add_argument("--baselines", nargs="*", default=[], choices=["dp"], help="paper_suite families to pair with")
     parser.add_argument("--episodes", type=int, help=f"per seed set (default {DEFAULT_EPISODES}, Push-T 300)")
     parser.add_argument("--held-out-seed", type=int, default=1_000_000, help="first held-out seed (the evals')")
     parser.add_argument("--fresh-seed", type=int, default=1_100_000, help="first fresh seed (none: --fresh-seed -1)")
-    parser.add_argument("--runs", type=Path, default=Path("runs"), help="where the recipes' runs/{name} lie")
     parser.add_argument("--out", type=Path, help="write every report, pairing and average here as JSON")
-    parser.add_argument("--fodmp", default=str(Path(sys.executable).with_name("fodmp")), help="the fodmp command")
-    parser.add_argument("--dry-run", action="store_true", help="print the commands and stop")
     args = parser.parse_args()
-    missing = [t for t in args.tasks if not (REPO / "recipes" / f"{t}.yaml").is_file()]
-    if missing:
-        parser.error(f"no recipe recipes/<task>.yaml for: {', '.join(missing)}")
+    check_tasks(parser, args.tasks)
     if not args.candidate.is_file():
         parser.error(f"--candidate {args.candidate}: no such overlay file")
     if not args.label.replace("-", "").isalnum():

@@ -162,20 +162,30 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of a script that runs shipped recipes: --tasks, --runs, --fodmp and --dry-run."""
+    parser.add_argument("--tasks", nargs="+", required=True, help="recipe names under recipes/")
+    parser.add_argument("--runs", type=Path, default=Path("runs"), help="where the recipes' runs/{name} lie")
+    parser.add_argument("--fodmp", default=str(Path(sys.executable).with_name("fodmp")), help="the fodmp command")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands and stop")
+
+
+def check_tasks(parser: argparse.ArgumentParser, tasks: list[str]) -> None:
+    """Exit 2, naming them, for tasks without a shipped recipe, before anything runs."""
+    missing = [t for t in tasks if not (REPO / "recipes" / f"{t}.yaml").is_file()]
+    if missing:
+        parser.error(f"no recipe recipes/<task>.yaml for: {', '.join(missing)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", nargs="+", required=True, help="recipe names under recipes/")
+    add_run_arguments(parser)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--demos", nargs="+", type=int, default=[50])
     parser.add_argument("--families", nargs="+", choices=sorted(FAMILIES), default=["prodmp", "dp"])
-    parser.add_argument("--runs", type=Path, default=Path("runs"), help="where the recipes' runs/{name} lie")
     parser.add_argument("--out", type=Path, default=Path("runs/paper-suite"))
-    parser.add_argument("--fodmp", default=str(Path(sys.executable).with_name("fodmp")), help="the fodmp command")
-    parser.add_argument("--dry-run", action="store_true", help="print the commands and stop")
     args = parser.parse_args()
-    missing = [t for t in args.tasks if not (REPO / "recipes" / f"{t}.yaml").is_file()]
-    if missing:
-        parser.error(f"no recipe recipes/<task>.yaml for: {', '.join(missing)}")
+    check_tasks(parser, args.tasks)
 
     todo = jobs(args)
     if args.dry_run:

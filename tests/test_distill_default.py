@@ -18,6 +18,7 @@ SCRIPT = REPO / "benchmarks" / "distill_default.py"
 FODMP = str(Path(sys.executable).with_name("fodmp"))
 sys.path.insert(0, str(SCRIPT.parent))
 import distill_default  # noqa: E402
+from test_paper_suite import recipe_of  # noqa: E402  (one reading of a fodmp run command line)
 
 CANDIDATE = REPO / "recipes" / "overlays" / "student-w256.yaml"
 
@@ -28,13 +29,6 @@ def dry_run(*args: str) -> list[list[str]]:
         capture_output=True, text=True, check=True,
     ).stdout  # fmt: skip
     return [shlex.split(line) for line in out.splitlines()]
-
-
-def recipe_of(argv: list[str]) -> object:
-    file, rest = argv[2], argv[3:]
-    overlays = [rest[i + 1] for i, a in enumerate(rest) if a == "--overlay"]
-    sets = [rest[i + 1] for i, a in enumerate(rest) if a == "--set"]
-    return load_recipe(Path(file), overrides=sets, overlays=[Path(o) for o in overlays])
 
 
 def test_the_candidate_and_the_baseline_share_the_recipes_data_and_teacher(tmp_path: Path) -> None:
