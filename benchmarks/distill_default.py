@@ -62,8 +62,7 @@ def candidate_command(fodmp: str, task: str, candidate: Path, label: str) -> lis
 def baseline_command(fodmp: str, task: str, family: str) -> list[str]:
     """paper_suite's command for the family, without its run name, seed and demonstration count: the recipe's own,
     so the baseline trains on the data the candidate's run collected."""
-    argv = Job(task=task, seed=0, demos=0, family=family).command(fodmp)
-    return argv[: argv.index("--set")]
+    return Job(task=task, seed=0, demos=0, family=family).recipe_command(fodmp)
 
 
 def eval_report(run: Path, episodes: int, seed: int) -> Path:

@@ -55,15 +55,17 @@ class Job:
     def name(self) -> str:
         return f"{self.task}-s{self.seed}-n{self.demos}"
 
-    def command(self, fodmp: str) -> list[str]:
+    def recipe_command(self, fodmp: str) -> list[str]:
+        """``fodmp run`` of the family's recipe for the task, as shipped (no run name, seed or demonstration count)."""
         overlay, _ = FAMILIES[self.family]
         own = REPO / "recipes" / f"{self.task}-{self.family}.yaml"
         if own.is_file():  # a task's own recipe for the family (pusht-dp.yaml: DP without MPD's dropout)
-            argv = [fodmp, "run", str(own)]
-        else:
-            argv = [fodmp, "run", str(REPO / "recipes" / f"{self.task}.yaml")]
-            if overlay is not None:
-                argv += ["--overlay", str(REPO / overlay)]
+            return [fodmp, "run", str(own)]
+        argv = [fodmp, "run", str(REPO / "recipes" / f"{self.task}.yaml")]
+        return argv + (["--overlay", str(REPO / overlay)] if overlay is not None else [])
+
+    def command(self, fodmp: str) -> list[str]:
+        argv = self.recipe_command(fodmp)
         sets = {"name": self.name, "seed": self.seed, "data.episodes": self.demos}
         argv += [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
         return argv

@@ -73,13 +73,21 @@ def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
     """The resolved recipe as the stage keys read it: without the fields of :data:`_NOT_IN_KEYS`, nor those of
     :data:`_NEWER_FIELDS_AT_DEFAULT` where they hold their default."""
     view = json.loads(json.dumps(resolved))
-    for dotted in (*_NOT_IN_KEYS, *_NEWER_FIELDS_AT_DEFAULT):
+
+    def parent_of(dotted: str) -> tuple[Any, str]:
         *parents, last = dotted.split(".")
         node: Any = view
         for part in parents:
             node = node.get(part) if isinstance(node, dict) else None
-        if isinstance(node, dict) and (dotted in _NOT_IN_KEYS or node.get(last) == _NEWER_FIELDS_AT_DEFAULT[dotted]):
-            node.pop(last, None)
+        return (node if isinstance(node, dict) else {}), last
+
+    for dotted in _NOT_IN_KEYS:
+        node, last = parent_of(dotted)
+        node.pop(last, None)
+    for dotted, default in _NEWER_FIELDS_AT_DEFAULT.items():
+        node, last = parent_of(dotted)
+        if node.get(last) == default:
+            node.pop(last)
     return view
 
 
