@@ -33,8 +33,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from paired import compare, describe, load_report
-from paper_suite import FAMILIES, REPO, Job
-from task_average import average_gap
+from paper_suite import FAMILIES, REPO, Job, add_run_arguments, check_tasks
+from task_average import average_of
 
 #: episodes per seed set where a task needs more than the default to separate 5 points (issue 32's counts)
 EPISODES = {"pusht": 300}
@@ -62,8 +62,7 @@ def candidate_command(fodmp: str, task: str, candidate: Path, label: str) -> lis
 def baseline_command(fodmp: str, task: str, family: str) -> list[str]:
     """paper_suite's command for the family, without its run name, seed and demonstration count: the recipe's own,
     so the baseline trains on the data the candidate's run collected."""
-    argv = Job(task=task, seed=0, demos=0, family=family).command(fodmp)
-    return argv[: argv.index("--set")]
+    return Job(task=task, seed=0, demos=0, family=family).recipe_command(fodmp)
 
 
 def eval_report(run: Path, episodes: int, seed: int) -> Path:
@@ -118,8 +117,9 @@ def summarize(rows: dict[str, dict[str, dict[str, Path]]], baselines: list[str])
             result["tasks"][task][seed_set] = entry
     for seed_set in seed_sets:
         having = [t for t in rows if seed_set in rows[t]]
+        # From the pairings above, by the script's task names: a report need not name its task (catch's do not).
         result["averages"][seed_set] = {
-            other: average_gap([rows[t][seed_set]["fodmp"] for t in having], [rows[t][seed_set][other] for t in having])
+            other: average_of([{"task": t, **result["tasks"][t][seed_set]["paired"][other]} for t in having])
             for other in ["mpd", *baselines]
         }
     return result
@@ -156,19 +156,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--candidate", type=Path, required=True, help="overlay holding the candidate's distill")
     parser.add_argument("--label", required=True, help="names the student's run directory: runs/NAME/student-LABEL")
-    parser.add_argument("--tasks", nargs="+", required=True, help="recipe names under recipes/")
+    add_run_arguments(parser)
     parser.add_argument("--baselines", nargs="*", default=[], choices=["dp"], help="paper_suite families to pair with")
     parser.add_argument("--episodes", type=int, help=f"per seed set (default {DEFAULT_EPISODES}, Push-T 300)")
     parser.add_argument("--held-out-seed", type=int, default=1_000_000, help="first held-out seed (the evals')")
     parser.add_argument("--fresh-seed", type=int, default=1_100_000, help="first fresh seed (none: --fresh-seed -1)")
-    parser.add_argument("--runs", type=Path, default=Path("runs"), help="where the recipes' runs/{name} lie")
     parser.add_argument("--out", type=Path, help="write every report, pairing and average here as JSON")
-    parser.add_argument("--fodmp", default=str(Path(sys.executable).with_name("fodmp")), help="the fodmp command")
-    parser.add_argument("--dry-run", action="store_true", help="print the commands and stop")
     args = parser.parse_args()
-    missing = [t for t in args.tasks if not (REPO / "recipes" / f"{t}.yaml").is_file()]
-    if missing:
-        parser.error(f"no recipe recipes/<task>.yaml for: {', '.join(missing)}")
+    check_tasks(parser, args.tasks)
     if not args.candidate.is_file():
         parser.error(f"--candidate {args.candidate}: no such overlay file")
     if not args.label.replace("-", "").isalnum():

@@ -64,18 +64,30 @@ def stage_keys(recipe: Recipe) -> dict[str, str]:
 
 #: dotted fields no output depends on (how many processes did the work), left out of every key
 _NOT_IN_KEYS = ("distill.endpoint_rollouts.workers",)
+#: fields added after runs were stamped, left out of the keys while at their default (which is what those runs did),
+#: so the runs stay current
+_NEWER_FIELDS_AT_DEFAULT = {"distill.endpoint_obs_noise_scale": "uniform"}
 
 
 def _key_view(resolved: dict[str, Any]) -> dict[str, Any]:
-    """The resolved recipe as the stage keys read it: without the fields of :data:`_NOT_IN_KEYS`."""
+    """The resolved recipe as the stage keys read it: without the fields of :data:`_NOT_IN_KEYS`, nor those of
+    :data:`_NEWER_FIELDS_AT_DEFAULT` where they hold their default."""
     view = json.loads(json.dumps(resolved))
-    for dotted in _NOT_IN_KEYS:
+
+    def parent_of(dotted: str) -> tuple[Any, str]:
         *parents, last = dotted.split(".")
         node: Any = view
         for part in parents:
             node = node.get(part) if isinstance(node, dict) else None
-        if isinstance(node, dict):
-            node.pop(last, None)
+        return (node if isinstance(node, dict) else {}), last
+
+    for dotted in _NOT_IN_KEYS:
+        node, last = parent_of(dotted)
+        node.pop(last, None)
+    for dotted, default in _NEWER_FIELDS_AT_DEFAULT.items():
+        node, last = parent_of(dotted)
+        if node.get(last) == default:
+            node.pop(last)
     return view
 
 
