@@ -7,7 +7,7 @@ from pathlib import Path
 
 from conftest import REPO
 from fodmp_cli.recipe import load_recipe
-from fodmp_cli.recipe.sections import DEFAULT_STUDENT_WIDTH
+from fodmp_cli.recipe.sections import DEFAULT_ENDPOINT_OBS_NOISE, DEFAULT_STUDENT_WIDTH
 from fodmp_cli.stages.stamps import stage_keys
 
 REACH = REPO / "recipes" / "metaworld-reach.yaml"
@@ -23,7 +23,8 @@ def test_a_wide_teachers_student_is_narrowed_started_from_its_shape_and_taught_a
     assert distill.network.kind == teacher.network.kind and distill.network.dropout == 0.0
     assert distill.init_teacher is not None and distill.init_teacher.run_dir == "runs/{name}/teacher-init"
     assert distill.init_path == "runs/{name}/teacher-init"
-    assert distill.endpoint_weight == 1.0 and distill.endpoint_obs_noise == 0.0
+    assert distill.endpoint_weight == 1.0 and distill.endpoint_obs_noise == DEFAULT_ENDPOINT_OBS_NOISE
+    assert distill.endpoint_obs_noise_scale == "motion"  # a goal that stays put within an episode is not jittered
     assert distill.endpoint_rollouts is not None and distill.endpoint_rollouts.run_dir == "runs/{name}/teacher-rollouts"
     assert distill.endpoint_rollouts.episodes == 60
 
@@ -34,7 +35,13 @@ def test_what_a_recipe_says_is_kept() -> None:
     kept = load_recipe(REACH, ["distill.network=null"])  # null: the teacher's network and weights
     assert kept.distill.network is None and kept.distill.init_teacher is None
     plain = load_recipe(REACH, ["distill.endpoint_weight=0"])
-    assert plain.distill.endpoint_rollouts is None
+    assert plain.distill.endpoint_rollouts is None and plain.distill.endpoint_obs_noise == 0.0
+    uniform = load_recipe(REACH, ["distill.endpoint_obs_noise=0.1"])  # a number alone keeps its old meaning
+    assert uniform.distill.endpoint_obs_noise == 0.1 and uniform.distill.endpoint_obs_noise_scale == "uniform"
+    still = load_recipe(REACH, ["distill.endpoint_obs_noise=0"])
+    assert still.distill.endpoint_obs_noise == 0.0 and still.distill.endpoint_obs_noise_scale == "uniform"
+    scaled = load_recipe(REACH, ["distill.endpoint_obs_noise_scale=motion"])
+    assert scaled.distill.endpoint_obs_noise == DEFAULT_ENDPOINT_OBS_NOISE
     mine = load_recipe(REACH, ["distill.init_from=runs/x/teacher-w384"])
     assert mine.distill.init_teacher is None and mine.distill.init_path == "runs/x/teacher-w384"
     fresh = load_recipe(REACH, ["distill.init_teacher=null"])
@@ -47,6 +54,7 @@ def test_the_baselines_student_is_the_teachers_own_network_without_the_endpoint_
     dp = load_recipe(REACH, overlays=[REPO / "recipes" / "overlays" / "dp.yaml"])
     assert dp.decoder.name == "chunk" and dp.distill.network is None and dp.distill.init_teacher is None
     assert dp.distill.endpoint_weight == 0.0 and dp.distill.endpoint_rollouts is None
+    assert dp.distill.endpoint_obs_noise == 0.0
 
 
 def test_a_suites_stages_lie_beside_each_tasks_teacher() -> None:

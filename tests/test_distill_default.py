@@ -20,7 +20,7 @@ sys.path.insert(0, str(SCRIPT.parent))
 import distill_default  # noqa: E402
 from test_paper_suite import recipe_of  # noqa: E402  (one reading of a fodmp run command line)
 
-CANDIDATE = REPO / "recipes" / "overlays" / "student-w256.yaml"
+CANDIDATE = REPO / "benchmarks" / "candidates" / "distill-d2.yaml"
 
 
 def dry_run(*args: str) -> list[list[str]]:
@@ -33,9 +33,7 @@ def dry_run(*args: str) -> list[list[str]]:
 
 def test_the_candidate_and_the_baseline_share_the_recipes_data_and_teacher(tmp_path: Path) -> None:
     runs_dir = str(tmp_path / "runs")  # no report there yet: every eval is to run
-    commands = dry_run(
-        "--label", "w256", "--tasks", "metaworld-reach", "pusht", "--baselines", "dp", "--runs", runs_dir
-    )
+    commands = dry_run("--label", "d2", "--tasks", "metaworld-reach", "pusht", "--baselines", "dp", "--runs", runs_dir)
     runs = [c for c in commands if c[1] == "run"]
     evals = [c for c in commands if c[1] == "eval"]
     assert len(runs) == 4 and len(evals) == 2 * 2 * 3  # two tasks; three policies on two seed sets each
@@ -44,13 +42,13 @@ def test_the_candidate_and_the_baseline_share_the_recipes_data_and_teacher(tmp_p
         cand, base = recipe_of(candidate), recipe_of(baseline)
         assert cand.name == own.name == base.name and cand.data == own.data == base.data
         assert cand.teacher.run_dir == own.teacher.run_dir  # MPD is the recipe's own teacher
-        assert cand.distill.run_dir == "runs/{name}/student-w256" != own.distill.run_dir
-        assert cand.distill.network.width == 256 and base.decoder.name == "chunk"
+        assert cand.distill.run_dir == "runs/{name}/student-d2" != own.distill.run_dir
+        assert cand.distill.network.width == 384 and base.decoder.name == "chunk"
     assert runs[3][2].endswith("pusht-dp.yaml")  # Push-T's DP is its own recipe, as paper_suite trains it
     pusht = [c for c in evals if f"{runs_dir}/pusht/" in c[2]]
     assert {c[c.index("--episodes") + 1] for c in pusht} == {"300"}
     assert {c[c.index("--seed") + 1] for c in evals} == {"1000000", "1100000"}
-    assert {Path(c[2]).name for c in evals} == {"student-w256", "teacher", "dp"}
+    assert {Path(c[2]).name for c in evals} == {"student-d2", "teacher", "dp"}
 
 
 def test_bad_arguments_are_refused_before_any_run(tmp_path: Path) -> None:

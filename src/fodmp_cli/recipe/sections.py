@@ -48,6 +48,10 @@ def _seeds_fit(name: str, first: int, count: int) -> None:
 DEFAULT_STUDENT_WIDTH = 384
 #: the endpoint term's weight in a recipe that leaves it unset (the default student)
 DEFAULT_ENDPOINT_WEIGHT = 1.0
+#: the endpoint term's observation jitter in a recipe that leaves it unset, in each dimension's within-episode
+#: spread (endpoint_obs_noise_scale motion): about Push-T's tuned 0.1 where every dimension moves, and none on a
+#: goal that stays put within an episode, which uniform jitter cost reach
+DEFAULT_ENDPOINT_OBS_NOISE = 0.5
 
 
 # ------------------------------------------------------------------------------------------------
@@ -316,15 +320,18 @@ class DistillSection(Section):
     endpoint_obs_noise: float = Field(
         0.0,
         ge=0.0,
-        description="std of Gaussian jitter on the endpoint term's normalized observations, so the map is taught "
-        "near the demonstrations too (helped Push-T and dial-turn; cost reach 20 points, whose goal is observed)",
+        description="std of Gaussian jitter on the endpoint term's observations (in endpoint_obs_noise_scale's "
+        "unit), so the map is taught near the states it sees too. Unset (with the endpoint term): "
+        f"{DEFAULT_ENDPOINT_OBS_NOISE} of each dimension's within-episode spread (scale motion); uniform jitter "
+        "helped Push-T and dial-turn and cost reach 20 points, whose goal is observed",
     )
     endpoint_obs_noise_scale: Literal["uniform", "motion"] = Field(
         "uniform",
-        description="what endpoint_obs_noise is in: uniform (default), one std for every normalized observation "
+        description="what endpoint_obs_noise is in: uniform, one std for every normalized observation "
         "dimension; motion, a multiple of each dimension's own spread within an episode of the training data (its "
         "std along the episode, averaged over episodes), so what stays put within an episode (a goal, a task "
-        "parameter) is not jittered and what moves is jittered as far as it moves",
+        "parameter) is not jittered and what moves is jittered as far as it moves. Unset: motion where "
+        "endpoint_obs_noise is unset too, else uniform",
     )
     endpoint_observations: str | None = Field(
         None,
@@ -494,7 +501,8 @@ class Recipe(Section):
         """The distill fields a recipe leaves unset take the default student's values here, where the teacher's
         network is known, so every reader after it (stage keys, `fodmp validate`, a policy's metadata) sees them:
         a student at most DEFAULT_STUDENT_WIDTH wide, started from a teacher of its own shape, with the endpoint
-        term at the teacher's own closed-loop states (docs/results.md, "One distillation default")."""
+        term at the teacher's own closed-loop states, jittered by DEFAULT_ENDPOINT_OBS_NOISE of each observation
+        dimension's motion (docs/results.md, "One distillation default")."""
         if not isinstance(data, dict):
             return data
         distill = data.get("distill", {})
@@ -507,10 +515,15 @@ class Recipe(Section):
             teacher = TeacherSection.model_validate(data.get("teacher", {}))
         except ValidationError:
             return data  # the section's own validation names what is wrong
-        if "endpoint_weight" not in distill:
+        term = {} if "endpoint_weight" in distill else {"endpoint_weight": DEFAULT_ENDPOINT_WEIGHT}
+        weight = distill.get("endpoint_weight", DEFAULT_ENDPOINT_WEIGHT)
+        jitter_unset = "endpoint_obs_noise" not in distill and distill.get("endpoint_obs_noise_scale") != "uniform"
+        if jitter_unset and isinstance(weight, int | float) and weight > 0:
+            term |= {"endpoint_obs_noise": DEFAULT_ENDPOINT_OBS_NOISE, "endpoint_obs_noise_scale": "motion"}
+        if term:
             try:  # the term, where the section takes it (an ablation of Algorithm 1's inputs may rule it out)
-                DistillSection.model_validate({**distill, "endpoint_weight": DEFAULT_ENDPOINT_WEIGHT})
-                distill["endpoint_weight"] = DEFAULT_ENDPOINT_WEIGHT
+                DistillSection.model_validate({**distill, **term})
+                distill |= term
             except ValidationError:
                 pass
         weight = distill.get("endpoint_weight")
