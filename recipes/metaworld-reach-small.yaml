@@ -6,5 +6,8 @@ teacher:
   network: {kind: mlp, width: 256, depth: 3}
 distill:
   steps: 2000
+  # Algorithm 1's loss alone, as measured for the main job: the default's endpoint term and its rollouts stage
+  # would take it past 10 minutes on two cores (docs/recipes.md)
+  endpoint_weight: 0.0
 eval:
   episodes: 20

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from conftest import REPO
 from fodmp_cli.recipe import load_recipe
-from fodmp_cli.recipe.sections import DEFAULT_ENDPOINT_OBS_NOISE, DEFAULT_STUDENT_WIDTH
+from fodmp_cli.recipe.sections import DEFAULT_ENDPOINT_OBS_NOISE, DEFAULT_NARROW_STUDENT_LR, DEFAULT_STUDENT_WIDTH
 from fodmp_cli.stages.stamps import stage_keys
 
 REACH = REPO / "recipes" / "metaworld-reach.yaml"
@@ -21,6 +21,7 @@ def test_a_wide_teachers_student_is_narrowed_started_from_its_shape_and_taught_a
     assert teacher.network.width == 512 and distill.network is not None
     assert distill.network.width == DEFAULT_STUDENT_WIDTH and distill.network.depth == teacher.network.depth
     assert distill.network.kind == teacher.network.kind and distill.network.dropout == 0.0
+    assert distill.optim.lr == DEFAULT_NARROW_STUDENT_LR  # the teacher's rate: a narrow student underfits at 3e-4
     assert distill.init_teacher is not None and distill.init_teacher.run_dir == "runs/{name}/teacher-init"
     assert distill.init_path == "runs/{name}/teacher-init"
     assert distill.endpoint_weight == 1.0 and distill.endpoint_obs_noise == DEFAULT_ENDPOINT_OBS_NOISE
@@ -32,6 +33,11 @@ def test_a_wide_teachers_student_is_narrowed_started_from_its_shape_and_taught_a
 def test_what_a_recipe_says_is_kept() -> None:
     narrow = load_recipe(REPO / "recipes" / "metaworld-reach-small.yaml")  # a 256-wide teacher: its own network
     assert narrow.distill.network is None and narrow.distill.init_teacher is None
+    assert narrow.distill.optim.lr == 3e-4  # the teacher's own weights: distillation's rate
+    slow = load_recipe(REACH, ["distill.optim.lr=5e-4"])
+    assert slow.distill.optim.lr == 5e-4 and slow.distill.network.width == DEFAULT_STUDENT_WIDTH
+    warm = load_recipe(REACH, ["distill.optim.warmup_steps=50"])  # another optim field keeps the default rate
+    assert warm.distill.optim.lr == DEFAULT_NARROW_STUDENT_LR and warm.distill.optim.warmup_steps == 50
     kept = load_recipe(REACH, ["distill.network=null"])  # null: the teacher's network and weights
     assert kept.distill.network is None and kept.distill.init_teacher is None
     plain = load_recipe(REACH, ["distill.endpoint_weight=0"])

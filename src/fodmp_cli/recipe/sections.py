@@ -52,6 +52,10 @@ DEFAULT_ENDPOINT_WEIGHT = 1.0
 #: spread (endpoint_obs_noise_scale motion): about Push-T's tuned 0.1 where every dimension moves, and none on a
 #: goal that stays put within an episode, which uniform jitter cost reach
 DEFAULT_ENDPOINT_OBS_NOISE = 0.5
+#: the default student's learning rate where it is narrower than the teacher: the teacher's 1e-3, not distillation's
+#: 3e-4 (at 3e-4 the 384-wide students underfit the teacher's map on their own training windows: Push-T 7-11 points
+#: under MPD, within 5 at 1e-3)
+DEFAULT_NARROW_STUDENT_LR = 1e-3
 
 
 # ------------------------------------------------------------------------------------------------
@@ -130,7 +134,12 @@ class OptimSection(Section):
 class DistillOptimSection(OptimSection):
     """Distillation's optimizer: a lower default learning rate, kept when a recipe sets only other fields."""
 
-    lr: float = Field(3e-4, gt=0, description="AdamW peak learning rate (cosine schedule after warm-up)")
+    lr: float = Field(
+        3e-4,
+        gt=0,
+        description="AdamW peak learning rate (cosine schedule after warm-up). Unset where the default student is "
+        "narrower than the teacher: 1e-3, the teacher's",
+    )
 
 
 class TeacherSection(Section):
@@ -531,6 +540,9 @@ class Recipe(Section):
         if "network" not in distill and teacher.network.width > DEFAULT_STUDENT_WIDTH:
             narrowed = {**teacher.network.model_dump(mode="json"), "width": DEFAULT_STUDENT_WIDTH, "dropout": 0.0}
             distill["network"] = narrowed
+            optim = distill.get("optim") if isinstance(distill.get("optim"), dict) else {}
+            if "lr" not in optim:
+                distill["optim"] = {**optim, "lr": DEFAULT_NARROW_STUDENT_LR}
             if "init_teacher" not in distill and distill.get("init_from") is None:
                 # beside the teacher's run directory, so a suite's {task} paths keep each task's apart
                 distill["init_teacher"] = {"run_dir": f"{teacher.run_dir}-init"}
