@@ -22,5 +22,3 @@ teacher:
   network: {kind: mlp, width: 512, depth: 3}
   sampler: euler
   sampler_steps: 10
-distill:
-  steps: 3000

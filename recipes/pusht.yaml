@@ -23,5 +23,3 @@ teacher:
   network: {kind: mlp, width: 512, depth: 3, dropout: 0.05}
   sampler: euler
   sampler_steps: 10
-distill:
-  steps: 9000

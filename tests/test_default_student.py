@@ -63,6 +63,16 @@ def test_the_baselines_student_is_the_teachers_own_network_without_the_endpoint_
     assert dp.distill.endpoint_obs_noise == 0.0
 
 
+def test_the_student_trains_as_long_as_its_teacher_unless_the_recipe_says() -> None:
+    pusht = REPO / "recipes" / "pusht.yaml"
+    assert load_recipe(pusht).distill.steps == load_recipe(pusht).teacher.steps == 15000
+    assert load_recipe(pusht, ["teacher.steps=700"]).distill.steps == 700
+    assert load_recipe(pusht, ["distill.steps=900"]).distill.steps == 900
+    assert load_recipe(REACH).distill.steps == 3000  # the MetaWorld suite's own budget (recipes/base/metaworld.yaml)
+    old = stage_keys(load_recipe(pusht, ["distill.steps=9000"]))  # Push-T's distill.steps before the default
+    assert stage_keys(load_recipe(pusht))["distill"] != old["distill"]
+
+
 def test_a_suites_stages_lie_beside_each_tasks_teacher() -> None:
     suite = load_recipe(REPO / "recipes" / "metaworld-medium.yaml")
     assert suite.distill.init_teacher.run_dir == "runs/{name}/{task}/teacher-init"

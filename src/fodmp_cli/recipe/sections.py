@@ -289,7 +289,9 @@ class DistillSection(Section):
     endpoint term. The fields here are the algorithm fodmp ships; ``experimental`` holds the ablations."""
 
     run_dir: str = Field("runs/{name}/student", description="where the student's checkpoints and policy file go")
-    steps: int = Field(8000, ge=1, description="optimizer steps")
+    steps: int = Field(
+        8000, ge=1, description="optimizer steps; in a recipe that leaves it unset, as many as teacher.steps"
+    )
     batch_size: int = Field(256, ge=1, description="training windows per optimizer step")
     optim: DistillOptimSection = DistillOptimSection()
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the student used for evaluation")
@@ -511,7 +513,7 @@ class Recipe(Section):
         network is known, so every reader after it (stage keys, `fodmp validate`, a policy's metadata) sees them:
         a student at most DEFAULT_STUDENT_WIDTH wide, started from a teacher of its own shape, with the endpoint
         term at the teacher's own closed-loop states, jittered by DEFAULT_ENDPOINT_OBS_NOISE of each observation
-        dimension's motion (docs/results.md, "One distillation default")."""
+        dimension's motion, for as many steps as the teacher trained (docs/results.md, "One distillation default")."""
         if not isinstance(data, dict):
             return data
         distill = data.get("distill", {})
@@ -548,6 +550,10 @@ class Recipe(Section):
                 distill["init_teacher"] = {"run_dir": f"{teacher.run_dir}-init"}
         if "endpoint_rollouts" not in distill and distill.get("endpoint_observations") is None and weight > 0:
             distill["endpoint_rollouts"] = {"run_dir": f"{teacher.run_dir}-rollouts"}
+        if "steps" not in distill:
+            # the student trains as long as its teacher: on Push-T the 384-wide students' spread between runs
+            # shrank and their margin on the 5-point line grew from 9000 steps to the teacher's 15000
+            distill["steps"] = teacher.steps
         return {**data, "distill": distill}
 
     @model_validator(mode="after")
