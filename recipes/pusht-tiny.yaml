@@ -14,7 +14,7 @@ teacher:
     width: 64
     depth: 1
 distill:
-  endpoint_weight: 0.0  # Algorithm 1's loss alone: no rollouts stage in a seconds-long smoke run
+  endpoint_rollouts: null  # the endpoint term at the demonstrations' states: no rollouts stage in a smoke run
   steps: 30
   network:  # the tiny teacher's shape (pusht.yaml names the full-size one)
     width: 64

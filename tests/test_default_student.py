@@ -3,8 +3,6 @@ see the change, so a run of an unchanged older recipe re-distils instead of mixi
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from conftest import REPO
 from fodmp_cli.recipe import load_recipe
 from fodmp_cli.recipe.sections import DEFAULT_ENDPOINT_OBS_NOISE, DEFAULT_NARROW_STUDENT_LR, DEFAULT_STUDENT_WIDTH
@@ -63,6 +61,23 @@ def test_the_baselines_student_is_the_teachers_own_network_without_the_endpoint_
     assert dp.distill.endpoint_obs_noise == 0.0
 
 
+def test_the_default_term_survives_the_fields_a_recipe_sets_beside_it() -> None:
+    pusht = REPO / "recipes" / "pusht.yaml"
+    tuned = load_recipe(pusht, ["distill.init_teacher.dropout=0.1"]).distill  # init_teacher set, network not
+    assert tuned.network.width == DEFAULT_STUDENT_WIDTH and tuned.init_teacher.dropout == 0.1
+    assert tuned.endpoint_weight == 1.0 and tuned.endpoint_rollouts is not None
+    # benchmarks/methods.py places each decoder's stages beside its own teacher
+    placed = ["teacher.run_dir=runs/{name}/mpd", "distill.endpoint_rollouts.run_dir=runs/{name}/mpd-rollouts"]
+    moved = load_recipe(pusht, [*placed, "distill.init_teacher.run_dir=runs/{name}/mpd-init"]).distill
+    assert moved.endpoint_weight == 1.0 and moved.endpoint_obs_noise == DEFAULT_ENDPOINT_OBS_NOISE
+    assert moved.init_teacher.run_dir == "runs/{name}/mpd-init" and moved.network.width == DEFAULT_STUDENT_WIDTH
+    slash = load_recipe(pusht, ["teacher.run_dir=runs/x/teacher/"]).distill  # not inside the teacher's directory
+    assert slash.init_teacher.run_dir == "runs/x/teacher-init"
+    assert slash.endpoint_rollouts.run_dir == "runs/x/teacher-rollouts"
+    own = load_recipe(pusht, ["distill.init_from=runs/x/teacher"]).distill  # a starting point of the teacher's shape
+    assert own.network is None and own.init_teacher is None and own.optim.lr == 3e-4
+
+
 def test_the_student_trains_as_long_as_its_teacher_unless_the_recipe_says() -> None:
     pusht = REPO / "recipes" / "pusht.yaml"
     assert load_recipe(pusht).distill.steps == load_recipe(pusht).teacher.steps == 15000
@@ -79,7 +94,7 @@ def test_a_suites_stages_lie_beside_each_tasks_teacher() -> None:
     assert suite.distill.endpoint_rollouts.run_dir == "runs/{name}/{task}/teacher-rollouts"
 
 
-def test_an_unchanged_older_recipe_re_distils_and_keeps_its_data_and_teacher(tmp_path: Path) -> None:
+def test_an_unchanged_older_recipe_re_distils_and_keeps_its_data_and_teacher() -> None:
     new, old = stage_keys(load_recipe(REACH)), stage_keys(load_recipe(REACH, OLD_DEFAULTS))
     assert new["collect"] == old["collect"] and new["train-teacher"] == old["train-teacher"]
     assert new["distill"] != old["distill"]

@@ -602,6 +602,11 @@ def test_stage_errors_exit_2(
     assert main(["eval", "no-such-run"]) == 2
     assert "no such run directory" in capsys.readouterr().err
     assert main(["distill", RECIPE, "--teacher", "no-such-run", "--quiet"]) == 2
+    capsys.readouterr()
+    # a student with a starting point of its own: the missing teacher is named before that trains
+    own_start = ["--set", "distill.network.width=16", "--set", "distill.init_teacher.run_dir=never-trained"]
+    assert main(["distill", RECIPE, "--teacher", "no-such-run", *own_start, "--quiet"]) == 2
+    assert "no-such-run: no such run directory" in capsys.readouterr().err and not Path("never-trained").exists()
     # `fodmp run` never deletes an output it did not make: a foreign teacher run directory is refused ...
     Path("foreign_run").mkdir(exist_ok=True)
     (Path("foreign_run") / "precious").write_text("user data")

@@ -521,39 +521,45 @@ class Recipe(Section):
             distill = distill.model_dump(mode="json", exclude_unset=True)
         if not isinstance(distill, dict):
             return data
-        distill = dict(distill)
+        distill = {k: v.model_dump(mode="json", exclude_unset=True) if isinstance(v, BaseModel) else v
+                   for k, v in distill.items()}  # fmt: skip
         try:
             teacher = TeacherSection.model_validate(data.get("teacher", {}))
         except ValidationError:
             return data  # the section's own validation names what is wrong
-        term = {} if "endpoint_weight" in distill else {"endpoint_weight": DEFAULT_ENDPOINT_WEIGHT}
+        beside = teacher.run_dir.rstrip("/")  # the default stages lie beside the teacher's run directory
+        # the student's shape first: the endpoint term is tried below on the section as it will be
+        if (
+            "network" not in distill
+            and distill.get("init_from") is None
+            and teacher.network.width > DEFAULT_STUDENT_WIDTH
+        ):
+            narrowed = {**teacher.network.model_dump(mode="json"), "width": DEFAULT_STUDENT_WIDTH, "dropout": 0.0}
+            distill["network"] = narrowed
+            optim = distill.get("optim") if isinstance(distill.get("optim"), dict) else {}
+            if "lr" not in optim:
+                distill["optim"] = {**optim, "lr": DEFAULT_NARROW_STUDENT_LR}
+            if "init_teacher" not in distill:
+                # beside the teacher's run directory, so a suite's {task} paths keep each task's apart
+                distill["init_teacher"] = {"run_dir": f"{beside}-init"}
+        if "steps" not in distill:
+            # the student trains as long as its teacher: on Push-T the 384-wide students' spread between runs
+            # shrank and their margin on the 5-point line grew from 9000 steps to the teacher's 15000
+            distill["steps"] = teacher.steps
         weight = distill.get("endpoint_weight", DEFAULT_ENDPOINT_WEIGHT)
+        term_on = isinstance(weight, int | float) and weight > 0
+        term = {} if "endpoint_weight" in distill else {"endpoint_weight": DEFAULT_ENDPOINT_WEIGHT}
         jitter_unset = "endpoint_obs_noise" not in distill and distill.get("endpoint_obs_noise_scale") != "uniform"
-        if jitter_unset and isinstance(weight, int | float) and weight > 0:
+        if term_on and jitter_unset:
             term |= {"endpoint_obs_noise": DEFAULT_ENDPOINT_OBS_NOISE, "endpoint_obs_noise_scale": "motion"}
+        if term_on and "endpoint_rollouts" not in distill and distill.get("endpoint_observations") is None:
+            term["endpoint_rollouts"] = {"run_dir": f"{beside}-rollouts"}
         if term:
             try:  # the term, where the section takes it (an ablation of Algorithm 1's inputs may rule it out)
                 DistillSection.model_validate({**distill, **term})
                 distill |= term
             except ValidationError:
                 pass
-        weight = distill.get("endpoint_weight")
-        weight = weight if isinstance(weight, int | float) else 0.0
-        if "network" not in distill and teacher.network.width > DEFAULT_STUDENT_WIDTH:
-            narrowed = {**teacher.network.model_dump(mode="json"), "width": DEFAULT_STUDENT_WIDTH, "dropout": 0.0}
-            distill["network"] = narrowed
-            optim = distill.get("optim") if isinstance(distill.get("optim"), dict) else {}
-            if "lr" not in optim:
-                distill["optim"] = {**optim, "lr": DEFAULT_NARROW_STUDENT_LR}
-            if "init_teacher" not in distill and distill.get("init_from") is None:
-                # beside the teacher's run directory, so a suite's {task} paths keep each task's apart
-                distill["init_teacher"] = {"run_dir": f"{teacher.run_dir}-init"}
-        if "endpoint_rollouts" not in distill and distill.get("endpoint_observations") is None and weight > 0:
-            distill["endpoint_rollouts"] = {"run_dir": f"{teacher.run_dir}-rollouts"}
-        if "steps" not in distill:
-            # the student trains as long as its teacher: on Push-T the 384-wide students' spread between runs
-            # shrank and their margin on the 5-point line grew from 9000 steps to the teacher's 15000
-            distill["steps"] = teacher.steps
         return {**data, "distill": distill}
 
     @model_validator(mode="after")
@@ -589,7 +595,8 @@ class Recipe(Section):
             if first < self.eval.seed + self.eval.episodes and self.eval.seed < last:
                 raise ValueError(
                     f"distill.endpoint_rollouts seeds {first}..{last - 1} overlap the eval's "
-                    f"{self.eval.seed}..{self.eval.seed + self.eval.episodes - 1}: their states are training data"
+                    f"{self.eval.seed}..{self.eval.seed + self.eval.episodes - 1}: their states are training data "
+                    "(give distill.endpoint_rollouts.seed, or eval.seed, seeds of their own)"
                 )
         return self
 

@@ -84,6 +84,7 @@ def prepare_student_inputs(
 ) -> list[tuple[str, dict[str, Any], str]]:
     """Run the stages the recipe's student needs before distill (skipped where current): its starting point, then
     the teacher's rollouts. Returns (stage, result, what happened) for each one run or checked."""
+    resolve_policy_path(teacher_dir)  # a missing teacher is named now, not after its student's starting point trains
     done = []
     if recipe.distill.init_teacher is not None:
         done.append(("train-init-teacher", *train_init_teacher_stage(recipe, device, quiet)))
