@@ -1,8 +1,8 @@
 """A candidate distillation default measured the way issue 32 asks: on every task, paired with MPD (and DP) on
 the same held-out and fresh seeds, and averaged over the tasks.
 
-    python benchmarks/distill_default.py --candidate recipes/overlays/student-w384.yaml --label w384 \\
-        --tasks metaworld-reach metaworld-dial-turn pusht --baselines dp --out benchmarks/results/default-w384.json
+    python benchmarks/distill_default.py --candidate benchmarks/candidates/distill-d3.yaml --label d3 \\
+        --tasks metaworld-reach metaworld-dial-turn pusht --baselines dp --out benchmarks/results/default-d3.json
     python benchmarks/distill_default.py ... --dry-run        # the commands it would run, one per line
 
 For each task (a shipped recipe, ``recipes/TASK.yaml``) it runs, each step skipped when its output is up to date:

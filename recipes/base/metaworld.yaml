@@ -21,6 +21,6 @@ teacher:
   sampler: euler
   sampler_steps: 10
 distill:
-  # the suite's distillation budget, shorter than the default (teacher.steps): the default student is within
-  # 5 points of MPD on the MetaWorld tasks at 3000 (docs/results.md, "One distillation default")
+  # the suite's distillation budget, shorter than the default (teacher.steps), at which the default student was
+  # measured on the MetaWorld tasks (docs/results.md, "One distillation default")
   steps: 3000
