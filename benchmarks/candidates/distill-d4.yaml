@@ -1,8 +1,7 @@
 # Issue 32's fourth candidate distill default (D4), for benchmarks/distill_default.py --candidate: D3
-# (distill-d3.yaml) distilled for as many steps as its teacher trained (distill.steps = teacher.steps: Push-T 15000,
-# MetaWorld and catch 4000), the length at which the narrow Push-T students' spread between runs shrank and their
-# margin on the 5-point line grew (docs/results.md, "Push-T at lr 1e-3 for 15000 steps"). An overlay cannot read
-# teacher.steps, and distill_default.py takes no --set: `fodmp distill ... --set distill.steps=15000` on Push-T,
-# and for the MetaWorld tasks an overlay that extends this one with `distill: {steps: 4000}`.
-# docs/results.md, "One distillation default".
+# (distill-d3.yaml) distilled for as many steps as its teacher trained (distill.steps = teacher.steps: Push-T
+# 15000, catch 4000), the default student's rule (the MetaWorld base keeps its 3000, where D4 is D3). An overlay
+# cannot read teacher.steps, and distill_default.py takes no --set: with the default student's rule a recipe
+# that leaves distill.steps unset gets it; before it, `fodmp distill ... --set distill.steps=15000` on Push-T.
+# Measured: Push-T D4 is D3 within chance (docs/results.md, "One distillation default: D4 on Push-T").
 extends: distill-d3.yaml
