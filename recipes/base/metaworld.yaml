@@ -21,4 +21,6 @@ teacher:
   sampler: euler
   sampler_steps: 10
 distill:
+  # the suite's distillation budget, shorter than the default (teacher.steps), at which the default student was
+  # measured on the MetaWorld tasks (docs/results.md, "One distillation default")
   steps: 3000

@@ -16,7 +16,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from fodmp_cli.api import PluginConfig
 from fodmp_cli.errors import UserError
@@ -40,6 +40,22 @@ class Section(BaseModel):
 def _seeds_fit(name: str, first: int, count: int) -> None:
     if first + count - 1 > MAX_SEED:
         raise ValueError(f"{name} seeds {first}..{first + count - 1} pass {MAX_SEED} (seeds are 32-bit)")
+
+
+#: the default student's widest network (docs/results.md, "One distillation default"): at batch 1 a plan is mostly
+#: the time to stream the student's weights from memory, and a 384-wide MLP's (3.4 MB) plans over 10x faster than a
+#: 512-wide teacher's ten calls in the eval loop, where the 512-wide student's plans are 4-8x faster
+DEFAULT_STUDENT_WIDTH = 384
+#: the endpoint term's weight in a recipe that leaves it unset (the default student)
+DEFAULT_ENDPOINT_WEIGHT = 1.0
+#: the endpoint term's observation jitter in a recipe that leaves it unset, in each dimension's within-episode
+#: spread (endpoint_obs_noise_scale motion): about Push-T's tuned 0.1 where every dimension moves, and none on a
+#: goal that stays put within an episode, which uniform jitter cost reach
+DEFAULT_ENDPOINT_OBS_NOISE = 0.5
+#: the default student's learning rate where it is narrower than the teacher: the teacher's 1e-3, not distillation's
+#: 3e-4 (at 3e-4 the 384-wide students underfit the teacher's map on their own training windows: Push-T 7-11 points
+#: under MPD, within 5 at 1e-3)
+DEFAULT_NARROW_STUDENT_LR = 1e-3
 
 
 # ------------------------------------------------------------------------------------------------
@@ -118,7 +134,12 @@ class OptimSection(Section):
 class DistillOptimSection(OptimSection):
     """Distillation's optimizer: a lower default learning rate, kept when a recipe sets only other fields."""
 
-    lr: float = Field(3e-4, gt=0, description="AdamW peak learning rate (cosine schedule after warm-up)")
+    lr: float = Field(
+        3e-4,
+        gt=0,
+        description="AdamW peak learning rate (cosine schedule after warm-up). Unset where the default student is "
+        "narrower than the teacher: 1e-3, the teacher's",
+    )
 
 
 class TeacherSection(Section):
@@ -268,7 +289,9 @@ class DistillSection(Section):
     endpoint term. The fields here are the algorithm fodmp ships; ``experimental`` holds the ablations."""
 
     run_dir: str = Field("runs/{name}/student", description="where the student's checkpoints and policy file go")
-    steps: int = Field(8000, ge=1, description="optimizer steps")
+    steps: int = Field(
+        8000, ge=1, description="optimizer steps; in a recipe that leaves it unset, as many as teacher.steps"
+    )
     batch_size: int = Field(256, ge=1, description="training windows per optimizer step")
     optim: DistillOptimSection = DistillOptimSection()
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the student used for evaluation")
@@ -295,8 +318,9 @@ class DistillSection(Section):
         ge=0.0,
         description="weight of a term added to the consistency loss: the student's one-step plan from trajectory "
         "noise z against the frozen teacher's full sampler run from the same z (direct distillation of the teacher's "
-        "noise-to-plan map, Luhman & Luhman 2021). 0 (default): Algorithm 1's loss only. Touch it where the one-step "
-        "student trails the teacher; about 2.5x the time per step",
+        "noise-to-plan map, Luhman & Luhman 2021), at the states endpoint_rollouts records. Unset in a recipe: 1 "
+        "(0 where an experimental variant rules the term out); 0: Algorithm 1's loss only (the ManiCM-style "
+        "baseline), about 2.5x faster per step",
     )
     consistency_weight: float = Field(
         1.0,
@@ -307,15 +331,18 @@ class DistillSection(Section):
     endpoint_obs_noise: float = Field(
         0.0,
         ge=0.0,
-        description="std of Gaussian jitter on the endpoint term's normalized observations, so the map is taught "
-        "near the demonstrations too (helped Push-T and dial-turn; cost reach 20 points, whose goal is observed)",
+        description="std of Gaussian jitter on the endpoint term's observations (in endpoint_obs_noise_scale's "
+        "unit), so the map is taught near the states it sees too. Unset (with the endpoint term): "
+        f"{DEFAULT_ENDPOINT_OBS_NOISE} of each dimension's within-episode spread (scale motion); uniform jitter "
+        "helped Push-T and dial-turn and cost reach 20 points, whose goal is observed",
     )
     endpoint_obs_noise_scale: Literal["uniform", "motion"] = Field(
         "uniform",
-        description="what endpoint_obs_noise is in: uniform (default), one std for every normalized observation "
+        description="what endpoint_obs_noise is in: uniform, one std for every normalized observation "
         "dimension; motion, a multiple of each dimension's own spread within an episode of the training data (its "
         "std along the episode, averaged over episodes), so what stays put within an episode (a goal, a task "
-        "parameter) is not jittered and what moves is jittered as far as it moves",
+        "parameter) is not jittered and what moves is jittered as far as it moves. Unset: motion where "
+        "endpoint_obs_noise is unset too, else uniform",
     )
     endpoint_observations: str | None = Field(
         None,
@@ -324,15 +351,17 @@ class DistillSection(Section):
     )
     endpoint_rollouts: RolloutsSection | None = Field(
         None,
-        description="`fodmp run` records the teacher's own closed-loop plan inputs as a stage before distill, and "
-        "the endpoint term draws its states from them (helped reach and door-open). None (default): no such stage",
+        description="the teacher's own closed-loop plan inputs, recorded as a stage before distill, where the "
+        "endpoint term draws its states. Unset (with endpoint_weight > 0 and no endpoint_observations): 60 "
+        "episodes from seed 1200000 into teacher.run_dir + '-rollouts'; null: the training batch's own states",
     )
     network: NetworkSection | None = Field(
         None,
         description="the student's own network: a smaller student plans faster, since at batch 1 a forward is the "
-        "time to stream its weights from memory. One of another shape than the teacher's starts from a fresh "
-        "initialisation (or from init_from / init_teacher); one that differs only in dropout from the teacher's "
-        "weights. None (default): the teacher's network and weights, as Algorithm 1 initialises the student",
+        f"time to stream its weights from memory. Unset: the teacher's network at most {DEFAULT_STUDENT_WIDTH} wide, "
+        "without dropout, started from init_teacher where that is narrower than the teacher. One of another shape "
+        "than the teacher's starts from init_from / init_teacher (or afresh); one that differs only in dropout from "
+        "the teacher's weights. null: the teacher's network and weights, as Algorithm 1 initialises the student",
     )
     init_from: str | None = Field(
         None,
@@ -341,8 +370,9 @@ class DistillSection(Section):
     )
     init_teacher: InitTeacherSection | None = Field(
         None,
-        description="`fodmp run` trains the student's starting point as a stage before distill: a teacher of "
-        "`network`'s shape on the same data, which then initialises the student as init_from would",
+        description="the student's starting point, trained as a stage before distill: a teacher of `network`'s "
+        "shape on the same data, which then initialises the student as init_from would. Unset: one at "
+        "teacher.run_dir + '-init' where the default student is narrower than the teacher and init_from is unset",
     )
     experimental: ExperimentalDistillSection = ExperimentalDistillSection()
 
@@ -476,6 +506,62 @@ class Recipe(Section):
 
     _env_config: PluginConfig | None = PrivateAttr(None)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _default_student(cls, data: Any) -> Any:
+        """The distill fields a recipe leaves unset take the default student's values here, where the teacher's
+        network is known, so every reader after it (stage keys, `fodmp validate`, a policy's metadata) sees them:
+        a student at most DEFAULT_STUDENT_WIDTH wide, started from a teacher of its own shape, with the endpoint
+        term at the teacher's own closed-loop states, jittered by DEFAULT_ENDPOINT_OBS_NOISE of each observation
+        dimension's motion, for as many steps as the teacher trained (docs/results.md, "One distillation default")."""
+        if not isinstance(data, dict):
+            return data
+        distill = data.get("distill", {})
+        if isinstance(distill, BaseModel):
+            distill = distill.model_dump(mode="json", exclude_unset=True)
+        if not isinstance(distill, dict):
+            return data
+        distill = {k: v.model_dump(mode="json", exclude_unset=True) if isinstance(v, BaseModel) else v
+                   for k, v in distill.items()}  # fmt: skip
+        try:
+            teacher = TeacherSection.model_validate(data.get("teacher", {}))
+        except ValidationError:
+            return data  # the section's own validation names what is wrong
+        beside = teacher.run_dir.rstrip("/")  # the default stages lie beside the teacher's run directory
+        # the student's shape first: the endpoint term is tried below on the section as it will be
+        if (
+            "network" not in distill
+            and distill.get("init_from") is None
+            and teacher.network.width > DEFAULT_STUDENT_WIDTH
+        ):
+            narrowed = {**teacher.network.model_dump(mode="json"), "width": DEFAULT_STUDENT_WIDTH, "dropout": 0.0}
+            distill["network"] = narrowed
+            optim = distill.get("optim") if isinstance(distill.get("optim"), dict) else {}
+            if "lr" not in optim:
+                distill["optim"] = {**optim, "lr": DEFAULT_NARROW_STUDENT_LR}
+            if "init_teacher" not in distill:
+                # beside the teacher's run directory, so a suite's {task} paths keep each task's apart
+                distill["init_teacher"] = {"run_dir": f"{beside}-init"}
+        if "steps" not in distill:
+            # the student trains as long as its teacher: on Push-T the 384-wide students' spread between runs
+            # shrank and their margin on the 5-point line grew from 9000 steps to the teacher's 15000
+            distill["steps"] = teacher.steps
+        weight = distill.get("endpoint_weight", DEFAULT_ENDPOINT_WEIGHT)
+        term_on = isinstance(weight, int | float) and weight > 0
+        term = {} if "endpoint_weight" in distill else {"endpoint_weight": DEFAULT_ENDPOINT_WEIGHT}
+        jitter_unset = "endpoint_obs_noise" not in distill and distill.get("endpoint_obs_noise_scale") != "uniform"
+        if term_on and jitter_unset:
+            term |= {"endpoint_obs_noise": DEFAULT_ENDPOINT_OBS_NOISE, "endpoint_obs_noise_scale": "motion"}
+        if term_on and "endpoint_rollouts" not in distill and distill.get("endpoint_observations") is None:
+            term["endpoint_rollouts"] = {"run_dir": f"{beside}-rollouts"}
+        if term:
+            try:  # the term, where the section takes it (an ablation of Algorithm 1's inputs may rule it out)
+                DistillSection.model_validate({**distill, **term})
+                distill |= term
+            except ValidationError:
+                pass
+        return {**data, "distill": distill}
+
     @model_validator(mode="after")
     def _outputs_apart(self) -> Recipe:
         """Each stage writes a path of its own (a stage replaces its output when its inputs change)."""
@@ -509,7 +595,8 @@ class Recipe(Section):
             if first < self.eval.seed + self.eval.episodes and self.eval.seed < last:
                 raise ValueError(
                     f"distill.endpoint_rollouts seeds {first}..{last - 1} overlap the eval's "
-                    f"{self.eval.seed}..{self.eval.seed + self.eval.episodes - 1}: their states are training data"
+                    f"{self.eval.seed}..{self.eval.seed + self.eval.episodes - 1}: their states are training data "
+                    "(give distill.endpoint_rollouts.seed, or eval.seed, seeds of their own)"
                 )
         return self
 
