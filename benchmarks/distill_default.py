@@ -135,11 +135,14 @@ def markdown(result: dict[str, Any], baselines: list[str]) -> str:
     for task, by_set in result["tasks"].items():
         for seed_set, entry in by_set.items():
             s, p, lat = entry["success"], entry["paired"], entry["plan_p50_ms"]
-            gaps = [f"{100 * p[o]['success_difference']:+.1f} ({p[o]['mcnemar_exact_p']:.2g})" for o in others]
+            # A task combined from another run (benchmarks/default_average.py) may lack a baseline: blank cells.
+            gaps = [f"{100 * p[o]['success_difference']:+.1f} ({p[o]['mcnemar_exact_p']:.2g})" if o in p else ""
+                    for o in others]  # fmt: skip
             speed = f"{lat['fodmp']:.2f} / {lat['mpd']:.2f}" if lat["fodmp"] and lat["mpd"] else ""
             lines.append(
                 f"| {task} | {seed_set} | {100 * s['fodmp']:.1f}% | "
-                + " | ".join(f"{100 * s[o]:.1f}%" for o in others) + " | " + " | ".join(gaps) + f" | {speed} |"
+                + " | ".join(f"{100 * s[o]:.1f}%" if o in s else "" for o in others) + " | " + " | ".join(gaps)
+                + f" | {speed} |"
             )  # fmt: skip
     for seed_set, averages in result["averages"].items():
         for other, avg in averages.items():
