@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from distill_default import markdown
+from distill_default import markdown, write_result
 from task_average import average_of
 
 
@@ -91,10 +91,7 @@ def main() -> None:
     for seed_set, by_other in result["averages"].items():
         for other, avg in by_other.items():
             print(f"{seed_set} vs {other}: {', '.join(avg['task_names'])}")
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-        print(f"wrote {args.out}", file=sys.stderr)
+    write_result(args.out, result)
 
 
 if __name__ == "__main__":

@@ -155,6 +155,14 @@ def markdown(result: dict[str, Any], baselines: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_result(out: Path | None, result: dict[str, Any]) -> None:
+    """``result`` as JSON at ``out`` (its folder made), where one is given."""
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {out}", file=sys.stderr)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--candidate", type=Path, required=True, help="overlay holding the candidate's distill")
@@ -192,10 +200,7 @@ def main() -> None:
     result = {"candidate": str(args.candidate), "label": args.label, "seed_sets": seed_sets,
               **summarize(rows, args.baselines)}  # fmt: skip
     print(markdown(result, args.baselines))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-        print(f"wrote {args.out}", file=sys.stderr)
+    write_result(args.out, result)
 
 
 if __name__ == "__main__":
