@@ -19,8 +19,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from distill_default import markdown, write_result
-from task_average import average_of
+from distill_default import markdown, task_averages, write_result
 
 
 class SourceError(ValueError):
@@ -59,21 +58,7 @@ def combine(sources: list[tuple[Path, list[str] | None]]) -> dict[str, Any]:
             origin[task] = f"{path} ({data.get('label', '?')})"
     if not tasks:
         raise SourceError("no task to average")
-    seed_sets = sorted({s for by_set in tasks.values() for s in by_set})
-    others = sorted({o for by_set in tasks.values() for e in by_set.values() for o in e["paired"]}, key=_mpd_first)
-    averages: dict[str, Any] = {}
-    for seed_set in seed_sets:
-        averages[seed_set] = {}
-        for other in others:
-            having = [t for t in tasks if seed_set in tasks[t] and other in tasks[t][seed_set]["paired"]]
-            if having:
-                pairs = [{"task": t, **tasks[t][seed_set]["paired"][other]} for t in having]
-                averages[seed_set][other] = {**average_of(pairs), "task_names": having}
-    return {"sources": origin, "tasks": tasks, "averages": averages}
-
-
-def _mpd_first(name: str) -> tuple[bool, str]:
-    return (name != "mpd", name)
+    return {"sources": origin, "tasks": tasks, "averages": task_averages(tasks)}
 
 
 def main() -> None:

@@ -96,7 +96,6 @@ def execute(command: list[str], dry_run: bool) -> None:
 def summarize(rows: dict[str, dict[str, dict[str, Path]]], baselines: list[str]) -> dict[str, Any]:
     """Pairings per task and seed set, and the task averages of the student against MPD and each baseline."""
     result: dict[str, Any] = {"tasks": {}, "averages": {}}
-    seed_sets = sorted({s for task in rows.values() for s in task})
     for task, by_set in rows.items():
         result["tasks"][task] = {}
         for seed_set, paths in by_set.items():
@@ -115,14 +114,26 @@ def summarize(rows: dict[str, dict[str, dict[str, Path]]], baselines: list[str])
                     **compare(student, reports[other]),
                 }
             result["tasks"][task][seed_set] = entry
-    for seed_set in seed_sets:
-        having = [t for t in rows if seed_set in rows[t]]
-        # From the pairings above, by the script's task names: a report need not name its task (catch's do not).
-        result["averages"][seed_set] = {
-            other: average_of([{"task": t, **result["tasks"][t][seed_set]["paired"][other]} for t in having])
-            for other in ["mpd", *baselines]
-        }
+    result["averages"] = task_averages(result["tasks"])
     return result
+
+
+def task_averages(tasks: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per seed set, the student's average against MPD and each baseline over the tasks paired with it (a task
+    combined from another run, ``default_average.py``, may lack a baseline). From the pairings, by the script's task
+    names: a report need not name its task (catch's do not)."""
+    seed_sets = sorted({s for by_set in tasks.values() for s in by_set})
+    others = sorted({o for by_set in tasks.values() for e in by_set.values() for o in e["paired"]},
+                    key=lambda name: (name != "mpd", name))  # fmt: skip
+    averages: dict[str, dict[str, Any]] = {}
+    for seed_set in seed_sets:
+        averages[seed_set] = {}
+        for other in others:
+            having = [t for t in tasks if other in tasks[t].get(seed_set, {}).get("paired", {})]
+            if having:
+                pairs = [{"task": t, **tasks[t][seed_set]["paired"][other]} for t in having]
+                averages[seed_set][other] = {**average_of(pairs), "task_names": having}
+    return averages
 
 
 def markdown(result: dict[str, Any], baselines: list[str]) -> str:

@@ -27,7 +27,6 @@ def run_file(tmp_path: Path, name: str, tasks: dict[str, dict[str, list[bool]]],
         for task, methods in tasks.items()
     }  # fmt: skip
     baselines = sorted({m for methods in tasks.values() for m in methods} - {"fodmp", "mpd"})
-    # every task of one file has the same methods in distill_default; here each file has its own
     path = tmp_path / f"{name}.json"
     path.write_text(json.dumps({"label": label, **distill_default.summarize(rows, baselines)}))
     return path
