@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 from pathlib import Path
 
@@ -188,7 +189,7 @@ class TestRecordsAndSpec:
             "position",
             "commanded",
         )
-        assert spec.metadata["versions"]["metaworld"] == "3.1.1"
+        assert spec.metadata["versions"]["metaworld"] == importlib.metadata.version("metaworld")
         assert spec.metadata["expert"] == "metaworld.policies.SawyerReachV3Policy"
 
     def test_record_matches_spec(self, plugin: MetaWorldPlugin, env: gymnasium.Env) -> None:
